@@ -1,0 +1,1 @@
+"""Pepper LED driver: Expression -> ALLeds calls over NAOqi (qi)."""

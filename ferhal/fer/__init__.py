@@ -1,0 +1,1 @@
+"""The FER runner: ONNX models, face detection, ensemble votes and temporal smoothing."""
