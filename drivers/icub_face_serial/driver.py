@@ -147,9 +147,10 @@ class IcubFaceDriver(Driver):
     def _online_detail(self) -> str:
         return f"serial port {self.url} open ({self.line.label})"
 
-    def _set_status(self, state: int, detail: str) -> None:
+    def _set_status(self, state: int, detail: str, quiet: bool = False) -> None:
         if (state, detail) != (self._state, self._detail):
-            log.log(logging.WARNING if state == FAULT else logging.INFO, "%s", detail)
+            level = logging.DEBUG if quiet else logging.WARNING if state == FAULT else logging.INFO
+            log.log(level, "%s", detail)
         self._state, self._detail = state, detail[:256]
 
     def _write(self, commands: list[Command]) -> bool:
@@ -183,7 +184,7 @@ class IcubFaceDriver(Driver):
         self._loss = reason
         self.stats["losses"] += 1
         self.planner.forget()
-        self._set_status(FAULT, f"serial port {self.url} lost: {reason}; reconnecting")
+        self._set_status(FAULT, f"serial port {self.url} lost ({reason}); reconnecting")
         _cancel_read(self._ser)
         self._cond.notify_all()
 
@@ -270,10 +271,12 @@ class IcubFaceDriver(Driver):
         try:
             ser = self._opener(self.url, self.line)
         except DriverError as exc:
+            cause = exc.__cause__ or exc
             with self._cond:
                 self._set_status(
                     FAULT,
-                    f"serial port {self.url} lost: {self._loss}; reconnect attempt {attempt} failed: {exc}",
+                    f"serial port {self.url} lost ({self._loss}); reconnect {attempt} failed: {cause}",
+                    quiet=attempt > 1,
                 )
             return True
         with self._cond:
