@@ -118,7 +118,9 @@ class IcubFaceMock:
         self.last_byte_perf = 0.0
         self.generation = 0  # +1 each time the pty is (re)created
         self._parser = CommandParser()
-        self._master = self._slave = -1
+        self._master = -1
+        self._fresh: list | None = None
+        self._host_open = False
         self.path: str | None = None
         self._thread: threading.Thread | None = None
         self._wake_r, self._wake_w = os.pipe()
@@ -138,8 +140,14 @@ class IcubFaceMock:
         master, slave = os.openpty()
         os.set_blocking(master, False)
         path = os.ttyname(slave)
+        # the line settings a fresh port has; restored whenever the host lets go, so the next
+        # host's configuration is always a change (Linux refuses a tcsetattr on a pty that
+        # changes nothing it can apply, which a 7E1 request on a pty left at 8N1 9600 is)
+        self._fresh = termios.tcgetattr(slave)
+        os.close(slave)  # the host opens the slave; termios is read and reset through the master
         with self._cond:
-            self._master, self._slave, self.path = master, slave, path
+            self._master, self.path = master, path
+            self._host_open = False
             self._parser.reset()
             self.generation += 1
             if reset:
@@ -168,11 +176,11 @@ class IcubFaceMock:
         if self.link is not None and self.link.is_symlink():
             self.link.unlink(missing_ok=True)
         with self._cond:
-            for fd in (self._master, self._slave):
-                if fd >= 0:
-                    os.close(fd)
-            self._master = self._slave = -1
+            if self._master >= 0:
+                os.close(self._master)
+            self._master = -1
             self.path = None
+            self._host_open = False
             self._cond.notify_all()
 
     def recreate(self, reset: bool = True) -> str:
@@ -219,11 +227,17 @@ class IcubFaceMock:
     def line_speed(self) -> int | None:
         """The speed the host set on the tty (termios on the pty), or None when unplugged."""
         with self._cond:
-            fd = self._slave
+            fd = self._master
             if fd < 0:
                 return None
-            attrs = termios.tcgetattr(fd)
+            attrs = termios.tcgetattr(fd)  # on Linux the master reports the slave's settings
         return _SPEEDS.get(attrs[5], attrs[5])
+
+    @property
+    def host_open(self) -> bool:
+        """Whether a host had the port open when the reader last looked (within about 0.5 s)."""
+        with self._cond:
+            return self._host_open
 
     def wait_for(self, predicate: Callable[[IcubFaceMock], bool], timeout: float = 5.0) -> bool:
         """Block until ``predicate(mock)`` holds (re-checked on every received chunk), up to ``timeout`` s."""
@@ -261,6 +275,9 @@ class IcubFaceMock:
                 return
             if self._wake_r in ready:
                 os.read(self._wake_r, 64)
+            if not ready:  # the master would report EIO (readable) if no host had the port open
+                with self._cond:
+                    self._host_open = True
             if master not in ready:
                 continue
             try:
@@ -268,12 +285,34 @@ class IcubFaceMock:
             except BlockingIOError:
                 continue
             except OSError as exc:
-                if exc.errno == errno.EIO:  # no slave open (cannot happen while we hold one)
-                    continue
-                log.error("pty read failed: %s", exc)
-                return
+                if exc.errno != errno.EIO:
+                    log.error("pty read failed: %s", exc)
+                    return
+                # EIO: no host has the port open; reset the line and wait for one
+                self._host_gone(master)
+                select.select([self._wake_r], [], [], 0.05)
+                continue
             if data:
+                with self._cond:
+                    self._host_open = True
                 self._ingest(data, time.perf_counter())
+
+    def _host_gone(self, master: int) -> None:
+        with self._cond:
+            if not self._host_open:
+                return
+            self._host_open = False
+            self._parser.reset()
+        try:
+            os.read(master, 1)  # still no host? (a new one may have opened in the meantime)
+        except BlockingIOError:
+            return
+        except OSError:
+            pass
+        try:
+            termios.tcsetattr(master, termios.TCSANOW, self._fresh)
+        except termios.error as exc:
+            log.debug("cannot reset the line settings: %s", exc)
 
     def _ingest(self, data: bytes, perf: float) -> None:
         speed = self.line_speed()

@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, fields
 
 import serial
 
 from ferhal.errors import ConfigError, DriverError
+
+if sys.platform != "win32":
+    import termios
+
+    # tcsetattr's own error (not an OSError): e.g. a Linux pty refusing 7E1 when nothing else changes
+    _TERMIOS_ERRORS: tuple[type[BaseException], ...] = (termios.error,)
+else:  # pragma: no cover
+    _TERMIOS_ERRORS = ()
 
 _PARITIES = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD,
              "M": serial.PARITY_MARK, "S": serial.PARITY_SPACE}
@@ -83,6 +92,6 @@ def open_serial(url: str, settings: LineSettings) -> serial.SerialBase:
         )
         port.dtr = settings.dtr
         port.open()
-    except (serial.SerialException, OSError, ValueError) as exc:
+    except (serial.SerialException, OSError, ValueError, *_TERMIOS_ERRORS) as exc:
         raise DriverError(f"serial port {url}: cannot open with {settings.label}: {exc}") from exc
     return port

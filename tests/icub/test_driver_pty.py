@@ -212,6 +212,17 @@ def test_open_errors(open_icub, tmp_path: Path) -> None:
         ferhal.open_driver("icub", port="loop://", refresh=0)
 
 
+def test_a_restarted_driver_opens_the_same_running_board(mock: IcubFaceMock) -> None:
+    for expression in ("happy", "sad", "happy"):
+        with IcubFaceDriver(mock.path, backoff=None) as drv:
+            drv.show(expression)
+            assert drv.status[0] == ONLINE
+            assert mock.wait_for(lambda m, e=expression: m.state.mouth == (0x0B if e == "happy" else 0x38))
+        # a pty refuses a 7E1 request that changes nothing it can apply, so the board resets the
+        # line when the host lets go; wait until it has seen that (a real restart takes longer)
+        assert mock.wait_for(lambda m: not m.host_open)
+
+
 def test_closed_driver_rejects_show_and_is_offline(mock: IcubFaceMock) -> None:
     with IcubFaceDriver(mock.path) as drv:
         drv.show("fear")

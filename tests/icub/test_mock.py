@@ -61,10 +61,12 @@ def test_mock_sees_wrong_speed_as_garbled(mock: IcubFaceMock) -> None:
     try:
         os.write(fd, b"L08R08M16")
         assert mock.wait_for(lambda m: m.errors["garbled"] == 9)
+        assert mock.line_speed() == 4800
     finally:
         os.close(fd)
     assert mock.commands == [] and mock.state.mouth == 0
-    assert mock.line_speed() == 4800
+    assert mock.wait_for(lambda m: not m.host_open)
+    assert mock.line_speed() == 38400  # the host let go: the board's line is back to a fresh port's
 
 
 def _lit(img: np.ndarray) -> np.ndarray:
