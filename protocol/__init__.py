@@ -4,6 +4,43 @@ This package imports nothing else of ferhal, so firmware tooling can use it alon
 """
 
 from .categories import Expression
+from .codec import decode, encode
 from .errors import FerhalError, FramingError, ProtocolError
+from .framing import DEFAULT_MAX_MESSAGE, Deframer, cobs_decode, cobs_encode, crc16, frame, frame_bytes, unframe
+from .messages import (
+    Encoding,
+    ExpressionMessage,
+    FrameMessage,
+    Kind,
+    Message,
+    State,
+    StatusMessage,
+    next_seq,
+    now_us,
+)
 
-__all__ = ["Expression", "FerhalError", "FramingError", "ProtocolError"]
+__all__ = [
+    "DEFAULT_MAX_MESSAGE",
+    "Deframer",
+    "Encoding",
+    "Expression",
+    "ExpressionMessage",
+    "FerhalError",
+    "FrameMessage",
+    "FramingError",
+    "Kind",
+    "Message",
+    "ProtocolError",
+    "State",
+    "StatusMessage",
+    "cobs_decode",
+    "cobs_encode",
+    "crc16",
+    "decode",
+    "encode",
+    "frame",
+    "frame_bytes",
+    "next_seq",
+    "now_us",
+    "unframe",
+]

@@ -12,4 +12,8 @@ class ProtocolError(FerhalError, ValueError):
 
 
 class FramingError(ProtocolError):
-    """A byte-stream frame is bad: COBS, CRC or size."""
+    """A byte-stream frame is bad: COBS, CRC or size; ``reason`` is a short tag for counters."""
+
+    def __init__(self, message: str, *, reason: str = "framing") -> None:
+        super().__init__(message)
+        self.reason = reason

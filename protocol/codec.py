@@ -1,0 +1,161 @@
+"""encode() and decode(): protocol v1 messages to and from core-deterministic CBOR.
+
+The key tables below are the schema in data form (they mirror ``ferhal.cddl``): for each kind,
+(key, attribute, wire type, required), in ascending key order so the writer emits sorted maps.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from . import cbor
+from .cbor import Reader, half, uint
+from .errors import ProtocolError
+from .messages import ExpressionMessage, FrameMessage, Kind, Message, StatusMessage
+
+# wire types: u = uint, f = real (float16 on the wire), t = tstr, b = bstr,
+#             u8/u4 = array of 8/4 uints, f8 = array of 8 reals
+_COMMON = ((1, "seq", "u", True), (2, "stamp", "u", True), (3, "source", "t", True))
+
+FIELDS: dict[Kind, tuple[tuple[int, str, str, bool], ...]] = {
+    Kind.EXPRESSION: _COMMON
+    + (
+        (10, "category", "u", True),
+        (11, "confidence", "f", False),
+        (12, "votes", "u8", False),
+        (13, "scores", "f8", False),
+        (14, "valence", "f", False),
+        (15, "arousal", "f", False),
+        (16, "face", "u4", False),
+        (17, "frame", "u", False),
+        (18, "raw", "u", False),
+    ),
+    Kind.FRAME: _COMMON
+    + (
+        (20, "width", "u", True),
+        (21, "height", "u", True),
+        (22, "encoding", "u", True),
+        (23, "data", "b", True),
+    ),
+    Kind.STATUS: _COMMON + ((30, "state", "u", True), (31, "detail", "t", False)),
+}
+
+CLASSES: dict[Kind, type[Any]] = {
+    Kind.EXPRESSION: ExpressionMessage,
+    Kind.FRAME: FrameMessage,
+    Kind.STATUS: StatusMessage,
+}
+
+_TYPE_NAMES = {
+    "u": "an unsigned integer",
+    "f": "a float (half, single or double)",
+    "t": "a text string",
+    "b": "a byte string",
+    "u8": "an array of 8 unsigned integers",
+    "u4": "an array of 4 unsigned integers",
+    "f8": "an array of 8 floats",
+}
+
+_KEY_BYTES = [uint(k) for k in range(32)]
+_ARRAY8 = cbor.head(4, 8)
+_ARRAY4 = cbor.head(4, 4)
+
+
+# --------------------------------------------------------------------------- encode
+
+def encode(msg: Message) -> bytes:
+    """The message as core-deterministic CBOR (sorted uint keys, shortest forms, float16 reals)."""
+    try:
+        fields = FIELDS[msg.kind]
+    except (AttributeError, KeyError):
+        raise ProtocolError(f"cannot encode {type(msg).__name__}: not a protocol v1 message") from None
+    parts: list[bytes] = []
+    n = 1
+    parts.append(b"\x00" + uint(msg.kind))
+    for key, attr, wt, _req in fields:
+        v = getattr(msg, attr)
+        if v is None:
+            continue
+        n += 1
+        parts.append(_KEY_BYTES[key])
+        if wt == "u":
+            parts.append(uint(v))
+        elif wt == "f":
+            parts.append(half(v))
+        elif wt == "t":
+            parts.append(cbor.tstr(v))
+        elif wt == "b":
+            parts.append(cbor.bstr_head(len(v)))
+            parts.append(v)
+        elif wt == "f8":
+            parts.append(_ARRAY8)
+            parts.extend(half(x) for x in v)
+        else:  # u8 / u4
+            parts.append(_ARRAY8 if wt == "u8" else _ARRAY4)
+            parts.extend(uint(x) for x in v)
+    return cbor.head(5, n) + b"".join(parts)
+
+
+# --------------------------------------------------------------------------- decode
+
+def _check_wire(key: int, attr: str, wt: str, v: Any) -> Any:
+    """Check a decoded value's CBOR type against the schema; ranges are the message class's job."""
+    ok: bool
+    if wt == "u":
+        ok = type(v) is int and v >= 0
+    elif wt == "f":
+        ok = type(v) is float
+    elif wt == "t":
+        ok = type(v) is str
+    elif wt == "b":
+        ok = type(v) is bytes
+    else:
+        want = 4 if wt == "u4" else 8
+        if type(v) is not list:
+            ok = False
+        elif len(v) != want:
+            raise ProtocolError(f"key {key} ({attr}) has {len(v)} items: must have exactly {want}")
+        elif wt == "f8":
+            ok = all(type(x) is float for x in v)
+        else:
+            ok = all(type(x) is int and x >= 0 for x in v)
+    if not ok:
+        raise ProtocolError(f"key {key} ({attr}) = {_short(v)}: must be {_TYPE_NAMES[wt]}")
+    return v
+
+
+def _short(v: Any) -> str:
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+def decode(data: bytes | bytearray | memoryview) -> Message:
+    """Parse one protocol v1 message; anything the spec rejects raises ProtocolError.
+
+    Unknown keys are ignored; the image bytes of a frame are copied once, out of ``data``.
+    """
+    r = Reader(data)
+    if r.end == 0:
+        raise ProtocolError("empty message: expected a CBOR map")
+    first = r.buf[0] >> 5
+    if first != 5:
+        raise ProtocolError(f"message must be a CBOR map, got major type {first} (0x{r.buf[0]:02x})")
+    m = r.read_item(0)
+    if r.pos != r.end:
+        raise ProtocolError(f"{r.end - r.pos} trailing byte(s) after the message at offset {r.pos}")
+    for k in m:
+        if type(k) is not int or k < 0:
+            raise ProtocolError(f"map key {_short(k)}: keys must be unsigned integers")
+    if 0 not in m:
+        raise ProtocolError("missing required key 0 (kind)")
+    kind_v = m[0]
+    if type(kind_v) is not int or kind_v not in (1, 2, 3):
+        raise ProtocolError(f"key 0 (kind) = {_short(kind_v)}: must be 1 (expression), 2 (frame) or 3 (status)")
+    kind = Kind(kind_v)
+    kwargs: dict[str, Any] = {}
+    for key, attr, wt, required in FIELDS[kind]:
+        if key in m:
+            kwargs[attr] = _check_wire(key, attr, wt, m[key])
+        elif required:
+            raise ProtocolError(f"missing required key {key} ({attr}) in a {kind.name.lower()} message")
+    return CLASSES[kind](**kwargs)  # type: ignore[no-any-return]
