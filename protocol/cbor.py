@@ -83,110 +83,126 @@ class Reader:
     __slots__ = ("buf", "pos", "end")
 
     def __init__(self, buf: bytes | bytearray | memoryview) -> None:
+        if isinstance(buf, bytearray):
+            buf = memoryview(buf)  # slicing a view, then bytes(), copies a byte string once
         if isinstance(buf, memoryview):
             buf = buf.cast("B") if buf.format != "B" else buf
-        elif not isinstance(buf, bytes | bytearray):
+        elif not isinstance(buf, bytes):
             raise ProtocolError(f"message must be bytes, got {type(buf).__name__}")
         self.buf = buf
         self.pos = 0
         self.end = len(buf)
 
-    def _need(self, n: int) -> None:
-        if self.pos + n > self.end:
-            raise ProtocolError(
-                f"truncated message: need {n} more byte(s) at offset {self.pos}, have {self.end - self.pos}"
-            )
-
-    def read_head(self) -> tuple[int, int, int]:
-        """Read an initial byte and its argument; returns (major, additional info, argument)."""
-        if self.pos >= self.end:
-            raise ProtocolError(f"truncated message: expected a data item at offset {self.pos}")
-        ib = self.buf[self.pos]
-        self.pos += 1
-        major, ai = ib >> 5, ib & 0x1F
-        if ai < 24:
-            return major, ai, ai
-        if ai == 24:
-            self._need(1)
-            v = self.buf[self.pos]
-            self.pos += 1
-            return major, ai, v
-        if ai == 25:
-            self._need(2)
-            v = _U16.unpack_from(self.buf, self.pos)[0]
-            self.pos += 2
-            return major, ai, v
-        if ai == 26:
-            self._need(4)
-            v = _U32.unpack_from(self.buf, self.pos)[0]
-            self.pos += 4
-            return major, ai, v
-        if ai == 27:
-            self._need(8)
-            v = _U64.unpack_from(self.buf, self.pos)[0]
-            self.pos += 8
-            return major, ai, v
-        if ai == 31:
-            if major in (2, 3, 4, 5):
-                raise ProtocolError(f"indefinite-length item at offset {self.pos - 1} is not allowed")
-            if major == 7:
-                raise ProtocolError(f"unexpected 'break' byte 0xff at offset {self.pos - 1}")
-        raise ProtocolError(f"malformed CBOR: reserved additional info {ai} at offset {self.pos - 1}")
-
     def read_item(self, depth: int) -> Any:
         """Read one complete item; ``depth`` is how many containers enclose it."""
-        start = self.pos
-        major, ai, n = self.read_head()
-        if major == 0:
-            return n
-        if major == 1:
-            return -1 - n
+        value, self.pos = parse_item(self.buf, self.pos, self.end, depth)
+        return value
+
+
+def _truncated(pos: int, need: int, end: int) -> ProtocolError:
+    return ProtocolError(f"truncated message: need {need} byte(s) at offset {pos}, have {max(end - pos, 0)}")
+
+
+def _argument(buf: Any, pos: int, end: int, ai: int, major: int) -> tuple[int, int]:
+    """The argument of an item whose additional info is 24..31; returns (value, new position)."""
+    if ai == 24:
+        if pos + 1 > end:
+            raise _truncated(pos, 1, end)
+        return buf[pos], pos + 1
+    if ai == 25:
+        if pos + 2 > end:
+            raise _truncated(pos, 2, end)
+        return _U16.unpack_from(buf, pos)[0], pos + 2
+    if ai == 26:
+        if pos + 4 > end:
+            raise _truncated(pos, 4, end)
+        return _U32.unpack_from(buf, pos)[0], pos + 4
+    if ai == 27:
+        if pos + 8 > end:
+            raise _truncated(pos, 8, end)
+        return _U64.unpack_from(buf, pos)[0], pos + 8
+    if ai == 31:
+        if major in (2, 3, 4, 5):
+            raise ProtocolError(f"indefinite-length item at offset {pos - 1} is not allowed")
+        if major == 7:
+            raise ProtocolError(f"unexpected 'break' byte 0xff at offset {pos - 1}")
+    raise ProtocolError(f"malformed CBOR: reserved additional info {ai} at offset {pos - 1}")
+
+
+def parse_item(buf: Any, pos: int, end: int, depth: int) -> tuple[Any, int]:
+    """Parse one well-formed item at ``pos``; returns (value, position after it).
+
+    ``depth`` counts the containers around the item; more than MAX_DEPTH is rejected, as are
+    tags, indefinite lengths and lengths longer than the remaining input (so nothing is
+    allocated beyond a small multiple of the input).
+    """
+    if pos >= end:
+        raise ProtocolError(f"truncated message: expected a data item at offset {pos}")
+    start = pos
+    ib = buf[pos]
+    pos += 1
+    if ib < 0x18:  # small unsigned integer, the most common item
+        return ib, pos
+    major, ai = ib >> 5, ib & 0x1F
+    if ai < 24:
+        n = ai
+    elif major == 7 and ai == 25:  # half float
+        if pos + 2 > end:
+            raise _truncated(pos, 2, end)
+        return _HALF.unpack_from(buf, pos)[0], pos + 2
+    else:
+        n, pos = _argument(buf, pos, end, ai, major)
+    if major == 0:
+        return n, pos
+    if major == 3 or major == 2:
+        stop = pos + n
+        if stop > end:
+            raise _truncated(pos, n, end)
         if major == 2:
-            self._need(n)
-            b = bytes(self.buf[self.pos : self.pos + n])
-            self.pos += n
-            return b
-        if major == 3:
-            self._need(n)
-            raw = self.buf[self.pos : self.pos + n]
-            self.pos += n
-            try:
-                return bytes(raw).decode("utf-8")
-            except UnicodeDecodeError:
-                raise ProtocolError(f"text string at offset {start} is not valid UTF-8") from None
-        if major == 4:
-            if depth + 1 > MAX_DEPTH:
-                raise ProtocolError(f"array at offset {start} nests deeper than the schema allows ({MAX_DEPTH})")
-            if n > self.end - self.pos:
-                raise ProtocolError(f"array at offset {start} claims {n} items, more than the input holds")
-            return [self.read_item(depth + 1) for _ in range(n)]
-        if major == 5:
-            if depth + 1 > MAX_DEPTH:
-                raise ProtocolError(f"map at offset {start} nests deeper than the schema allows ({MAX_DEPTH})")
-            if 2 * n > self.end - self.pos:
-                raise ProtocolError(f"map at offset {start} claims {n} pairs, more than the input holds")
-            out: dict[Any, Any] = {}
-            for _ in range(n):
-                k = self.read_item(depth + 1)
-                if isinstance(k, list | dict):
-                    raise ProtocolError(f"map at offset {start} has a container as a key")
-                v = self.read_item(depth + 1)
-                if k in out:
-                    raise ProtocolError(f"map at offset {start} has duplicate key {k!r}")
-                out[k] = v
-            return out
-        if major == 6:
-            raise ProtocolError(f"CBOR tag {n} at offset {start} is not allowed")
-        # major 7: simple values and floats
-        if ai == 25:
-            return float(_HALF.unpack(_U16.pack(n))[0])
-        if ai == 26:
-            return float(_SINGLE.unpack(_U32.pack(n))[0])
-        if ai == 27:
-            return float(_DOUBLE.unpack(_U64.pack(n))[0])
-        if ai == 24 and n < 32:
-            raise ProtocolError(f"malformed CBOR: two-byte simple value {n} < 32 at offset {start}")
-        return _SIMPLE.get(n, Simple(n))
+            return bytes(buf[pos:stop]), stop
+        try:
+            return str(buf[pos:stop], "utf-8"), stop
+        except UnicodeDecodeError:
+            raise ProtocolError(f"text string at offset {start} is not valid UTF-8") from None
+    if major == 1:
+        return -1 - n, pos
+    if major == 4:
+        if depth >= MAX_DEPTH:
+            raise ProtocolError(f"array at offset {start} nests deeper than the schema allows ({MAX_DEPTH})")
+        if n > end - pos:
+            raise ProtocolError(f"array at offset {start} claims {n} items, more than the input holds")
+        items = []
+        d = depth + 1
+        for _ in range(n):
+            v, pos = parse_item(buf, pos, end, d)
+            items.append(v)
+        return items, pos
+    if major == 5:
+        if depth >= MAX_DEPTH:
+            raise ProtocolError(f"map at offset {start} nests deeper than the schema allows ({MAX_DEPTH})")
+        if 2 * n > end - pos:
+            raise ProtocolError(f"map at offset {start} claims {n} pairs, more than the input holds")
+        out: dict[Any, Any] = {}
+        d = depth + 1
+        for _ in range(n):
+            k, pos = parse_item(buf, pos, end, d)
+            if type(k) is list or type(k) is dict:
+                raise ProtocolError(f"map at offset {start} has a container as a key")
+            v, pos = parse_item(buf, pos, end, d)
+            if k in out:
+                raise ProtocolError(f"map at offset {start} has duplicate key {k!r}")
+            out[k] = v
+        return out, pos
+    if major == 6:
+        raise ProtocolError(f"CBOR tag {n} at offset {start} is not allowed")
+    # major 7: simple values and floats
+    if ai == 26:
+        return float(_SINGLE.unpack(_U32.pack(n))[0]), pos
+    if ai == 27:
+        return float(_DOUBLE.unpack(_U64.pack(n))[0]), pos
+    if ai == 24 and n < 32:
+        raise ProtocolError(f"malformed CBOR: two-byte simple value {n} < 32 at offset {start}")
+    return _SIMPLE.get(n, Simple(n)), pos
 
 
 class Simple(int):

@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 from . import cbor
-from .cbor import Reader, half, uint
+from .cbor import Reader, half, parse_item, uint
 from .errors import ProtocolError
 from .messages import ExpressionMessage, FrameMessage, Kind, Message, StatusMessage
 
@@ -129,33 +129,57 @@ def _short(v: Any) -> str:
     return r if len(r) <= 60 else r[:57] + "..."
 
 
+_BY_KEY: dict[Kind, dict[int, tuple[str, str]]] = {
+    kind: {key: (attr, wt) for key, attr, wt, _ in fields} for kind, fields in FIELDS.items()
+}
+_REQUIRED: dict[Kind, tuple[tuple[int, str], ...]] = {
+    kind: tuple((key, attr) for key, attr, _, req in fields if req) for kind, fields in FIELDS.items()
+}
+_KINDS = {1: Kind.EXPRESSION, 2: Kind.FRAME, 3: Kind.STATUS}
+
+
 def decode(data: bytes | bytearray | memoryview) -> Message:
     """Parse one protocol v1 message; anything the spec rejects raises ProtocolError.
 
     Unknown keys are ignored; the image bytes of a frame are copied once, out of ``data``.
     """
-    r = Reader(data)
-    if r.end == 0:
+    if type(data) is bytes:
+        buf: Any = data
+    else:
+        buf = Reader(data).buf
+    end = len(buf)
+    if end == 0:
         raise ProtocolError("empty message: expected a CBOR map")
-    first = r.buf[0] >> 5
-    if first != 5:
-        raise ProtocolError(f"message must be a CBOR map, got major type {first} (0x{r.buf[0]:02x})")
-    m = r.read_item(0)
-    if r.pos != r.end:
-        raise ProtocolError(f"{r.end - r.pos} trailing byte(s) after the message at offset {r.pos}")
-    for k in m:
+    if buf[0] >> 5 != 5:
+        raise ProtocolError(f"message must be a CBOR map, got major type {buf[0] >> 5} (0x{buf[0]:02x})")
+    m, pos = parse_item(buf, 0, end, 0)
+    if pos != end:
+        raise ProtocolError(f"{end - pos} trailing byte(s) after the message at offset {pos}")
+    kind = _KINDS.get(m.get(0))  # type: ignore[arg-type]
+    if kind is None or type(m[0]) is not int:
+        if 0 not in m:
+            raise ProtocolError("missing required key 0 (kind)")
+        raise ProtocolError(f"key 0 (kind) = {_short(m[0])}: must be 1 (expression), 2 (frame) or 3 (status)")
+    spec = _BY_KEY[kind]
+    kwargs: dict[str, Any] = {}
+    for k, v in m.items():
         if type(k) is not int or k < 0:
             raise ProtocolError(f"map key {_short(k)}: keys must be unsigned integers")
-    if 0 not in m:
-        raise ProtocolError("missing required key 0 (kind)")
-    kind_v = m[0]
-    if type(kind_v) is not int or kind_v not in (1, 2, 3):
-        raise ProtocolError(f"key 0 (kind) = {_short(kind_v)}: must be 1 (expression), 2 (frame) or 3 (status)")
-    kind = Kind(kind_v)
-    kwargs: dict[str, Any] = {}
-    for key, attr, wt, required in FIELDS[kind]:
-        if key in m:
-            kwargs[attr] = _check_wire(key, attr, wt, m[key])
-        elif required:
-            raise ProtocolError(f"missing required key {key} ({attr}) in a {kind.name.lower()} message")
+        f = spec.get(k)
+        if f is None:
+            continue  # kind itself, or a key this decoder does not know: ignored
+        attr, wt = f
+        if wt == "u":
+            if type(v) is not int or v < 0:
+                raise ProtocolError(f"key {k} ({attr}) = {_short(v)}: must be {_TYPE_NAMES[wt]}")
+        elif wt == "f":
+            if type(v) is not float:
+                raise ProtocolError(f"key {k} ({attr}) = {_short(v)}: must be {_TYPE_NAMES[wt]}")
+        else:
+            _check_wire(k, attr, wt, v)
+        kwargs[attr] = v
+    if len(kwargs) < len(_REQUIRED[kind]) or any(a not in kwargs for _, a in _REQUIRED[kind]):
+        for key, attr in _REQUIRED[kind]:
+            if attr not in kwargs:
+                raise ProtocolError(f"missing required key {key} ({attr}) in a {kind.name.lower()} message")
     return CLASSES[kind](**kwargs)  # type: ignore[no-any-return]

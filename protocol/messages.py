@@ -75,6 +75,8 @@ def next_seq(seq: int) -> int:
     return (seq + 1) % SEQ_LIMIT
 
 
+_EXPRESSIONS = tuple(Expression)
+
 # --------------------------------------------------------------------------- field checks
 
 def _where(key: int, name: str) -> str:
@@ -83,6 +85,8 @@ def _where(key: int, name: str) -> str:
 
 def check_uint(key: int, name: str, v: Any, lo: int = 0, hi: int = UINT64_MAX) -> int:
     """``v`` as an int in lo..hi, or a ProtocolError naming the key, the value and the rule."""
+    if type(v) is int and lo <= v <= hi:
+        return v
     if isinstance(v, bool) or not isinstance(v, int):
         if hasattr(v, "__index__") and not isinstance(v, bool | float):
             v = v.__index__()
@@ -95,6 +99,8 @@ def check_uint(key: int, name: str, v: Any, lo: int = 0, hi: int = UINT64_MAX) -
 
 def check_real(key: int, name: str, v: Any, lo: float, hi: float) -> float:
     """``v`` rounded to float16 and checked to lie in lo..hi (NaN and infinities are out of range)."""
+    if type(v) is float and lo <= v <= hi:
+        return round_half(v)
     if isinstance(v, bool) or not isinstance(v, Real):
         raise ProtocolError(f"{_where(key, name)} = {v!r}: must be a real number")
     x = float(v)
@@ -112,12 +118,19 @@ def _check_seq_of(key: int, name: str, v: Any, n: int) -> list[Any]:
     return items
 
 
+_GOOD_SOURCES: set[str] = set()
+
+
 def check_source(v: Any) -> str:
-    """A source name: 1..32 bytes of ``[a-z0-9_.-]``."""
+    """A source name: 1..32 bytes of ``[a-z0-9_.-]`` (valid names are remembered, a few hundred at most)."""
+    if v in _GOOD_SOURCES:
+        return v  # type: ignore[no-any-return]
     if not isinstance(v, str):
         raise ProtocolError(f"key 3 (source) = {v!r}: must be a text string")
     if _SOURCE_RE.fullmatch(v.encode("utf-8", "surrogatepass")) is None:
         raise ProtocolError(f"key 3 (source) = {v!r}: must be 1..32 characters of [a-z0-9_.-]")
+    if len(_GOOD_SOURCES) < 512:
+        _GOOD_SOURCES.add(v)
     return v
 
 
@@ -135,8 +148,11 @@ class _Message:
 
     def _check_common(self) -> None:
         check_source(self.source)
-        object.__setattr__(self, "seq", check_uint(1, "seq", self.seq, 0, SEQ_LIMIT - 1))
-        object.__setattr__(self, "stamp", check_uint(2, "stamp", self.stamp))
+        seq, stamp = self.seq, self.stamp
+        if not (type(seq) is int and 0 <= seq < SEQ_LIMIT):
+            object.__setattr__(self, "seq", check_uint(1, "seq", seq, 0, SEQ_LIMIT - 1))
+        if not (type(stamp) is int and 0 <= stamp <= UINT64_MAX):
+            object.__setattr__(self, "stamp", check_uint(2, "stamp", stamp))
 
     def replace(self, **changes: Any) -> Any:
         """A copy with ``changes`` applied, validated like a new message."""
@@ -162,7 +178,7 @@ class ExpressionMessage(_Message):
     def __post_init__(self) -> None:
         self._check_common()
         s = object.__setattr__
-        s(self, "category", Expression(check_uint(10, "category", self.category, 0, 7)))
+        s(self, "category", _EXPRESSIONS[check_uint(10, "category", self.category, 0, 7)])
         if self.confidence is not None:
             s(self, "confidence", check_real(11, "confidence", self.confidence, 0.0, 1.0))
         if self.votes is not None:
@@ -181,7 +197,7 @@ class ExpressionMessage(_Message):
         if self.frame is not None:
             s(self, "frame", check_uint(17, "frame", self.frame))
         if self.raw is not None:
-            s(self, "raw", Expression(check_uint(18, "raw", self.raw, 0, 7)))
+            s(self, "raw", _EXPRESSIONS[check_uint(18, "raw", self.raw, 0, 7)])
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
