@@ -181,5 +181,6 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     if len(kwargs) < len(_REQUIRED[kind]) or any(a not in kwargs for _, a in _REQUIRED[kind]):
         for key, attr in _REQUIRED[kind]:
             if attr not in kwargs:
-                raise ProtocolError(f"missing required key {key} ({attr}) in a {kind.name.lower()} message")
+                article = "an" if kind is Kind.EXPRESSION else "a"
+                raise ProtocolError(f"missing required key {key} ({attr}) in {article} {kind.name.lower()} message")
     return CLASSES[kind](**kwargs)  # type: ignore[no-any-return]
