@@ -150,6 +150,8 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     end = len(buf)
     if end == 0:
         raise ProtocolError("empty message: expected a CBOR map")
+    if buf[0] >> 5 == 6:
+        raise ProtocolError("CBOR tag at offset 0 is not allowed: a message is an untagged map")
     if buf[0] >> 5 != 5:
         raise ProtocolError(f"message must be a CBOR map, got major type {buf[0] >> 5} (0x{buf[0]:02x})")
     m, pos = parse_item(buf, 0, end, 0)
