@@ -205,8 +205,16 @@ def parse_item(buf: Any, pos: int, end: int, depth: int) -> tuple[Any, int]:
     return _SIMPLE.get(n, Simple(n)), pos
 
 
-class Simple(int):
+class Simple:
     """An unassigned CBOR simple value (kept only so unknown keys can be skipped)."""
+
+    __slots__ = ("value",)
+
+    def __init__(self, value: int) -> None:
+        self.value = value
+
+    def __repr__(self) -> str:
+        return f"simple({self.value})"
 
 
 _SIMPLE: dict[int, Any] = {20: False, 21: True, 22: None, 23: None}

@@ -138,6 +138,9 @@ _REQUIRED: dict[Kind, tuple[tuple[int, str], ...]] = {
 _KINDS = {1: Kind.EXPRESSION, 2: Kind.FRAME, 3: Kind.STATUS}
 
 
+_NEEDS_WIRE_CHECK = frozenset({"f", "f8", "u8", "u4"})
+
+
 def decode(data: bytes | bytearray | memoryview) -> Message:
     """Parse one protocol v1 message; anything the spec rejects raises ProtocolError.
 
@@ -150,11 +153,30 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     end = len(buf)
     if end == 0:
         raise ProtocolError("empty message: expected a CBOR map")
-    if buf[0] >> 5 == 6:
+    ib = buf[0]
+    if ib >> 5 == 6:
         raise ProtocolError("CBOR tag at offset 0 is not allowed: a message is an untagged map")
-    if buf[0] >> 5 != 5:
-        raise ProtocolError(f"message must be a CBOR map, got major type {buf[0] >> 5} (0x{buf[0]:02x})")
-    m, pos = parse_item(buf, 0, end, 0)
+    if ib >> 5 != 5:
+        raise ProtocolError(f"message must be a CBOR map, got major type {ib >> 5} (0x{ib:02x})")
+    if ib < 0xB8:  # a map of up to 23 pairs: read it here, saving a call per key
+        n, pos = ib & 0x1F, 1
+        if 2 * n > end - 1:
+            raise ProtocolError(f"map at offset 0 claims {n} pairs, more than the input holds")
+        m: dict[Any, Any] = {}
+        for _ in range(n):
+            if pos < end and buf[pos] < 0x18:
+                k = buf[pos]
+                pos += 1
+            else:
+                k, pos = parse_item(buf, pos, end, 1)
+                if type(k) is list or type(k) is dict:
+                    raise ProtocolError("map at offset 0 has a container as a key")
+            v, pos = parse_item(buf, pos, end, 1)
+            if k in m:
+                raise ProtocolError(f"map at offset 0 has duplicate key {k!r}")
+            m[k] = v
+    else:
+        m, pos = parse_item(buf, 0, end, 0)
     if pos != end:
         raise ProtocolError(f"{end - pos} trailing byte(s) after the message at offset {pos}")
     kind = _KINDS.get(m.get(0))  # type: ignore[arg-type]
@@ -162,27 +184,28 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
         if 0 not in m:
             raise ProtocolError("missing required key 0 (kind)")
         raise ProtocolError(f"key 0 (kind) = {_short(m[0])}: must be 1 (expression), 2 (frame) or 3 (status)")
+    for key, attr in _REQUIRED[kind]:
+        if key not in m:
+            article = "an" if kind is Kind.EXPRESSION else "a"
+            raise ProtocolError(f"missing required key {key} ({attr}) in {article} {kind.name.lower()} message")
     spec = _BY_KEY[kind]
     kwargs: dict[str, Any] = {}
     for k, v in m.items():
-        if type(k) is not int or k < 0:
-            raise ProtocolError(f"map key {_short(k)}: keys must be unsigned integers")
         f = spec.get(k)
         if f is None:
+            if type(k) is not int or k < 0:
+                raise ProtocolError(f"map key {_short(k)}: keys must be unsigned integers")
             continue  # kind itself, or a key this decoder does not know: ignored
         attr, wt = f
-        if wt == "u":
-            if type(v) is not int or v < 0:
-                raise ProtocolError(f"key {k} ({attr}) = {_short(v)}: must be {_TYPE_NAMES[wt]}")
-        elif wt == "f":
-            if type(v) is not float:
-                raise ProtocolError(f"key {k} ({attr}) = {_short(v)}: must be {_TYPE_NAMES[wt]}")
-        else:
-            _check_wire(k, attr, wt, v)
+        # uint, text and byte fields are type-checked by the message class; reals and arrays
+        # are checked here because the class also accepts Python ints and any sequence.
+        if wt in _NEEDS_WIRE_CHECK:
+            if wt == "f":
+                if type(v) is not float:
+                    raise ProtocolError(f"key {k} ({attr}) = {_short(v)}: must be {_TYPE_NAMES[wt]}")
+            else:
+                _check_wire(k, attr, wt, v)
+        elif wt == "u" and type(v) is not int:
+            raise ProtocolError(f"key {k} ({attr}) = {_short(v)}: must be {_TYPE_NAMES[wt]}")
         kwargs[attr] = v
-    if len(kwargs) < len(_REQUIRED[kind]) or any(a not in kwargs for _, a in _REQUIRED[kind]):
-        for key, attr in _REQUIRED[kind]:
-            if attr not in kwargs:
-                article = "an" if kind is Kind.EXPRESSION else "a"
-                raise ProtocolError(f"missing required key {key} ({attr}) in {article} {kind.name.lower()} message")
     return CLASSES[kind](**kwargs)  # type: ignore[no-any-return]

@@ -147,7 +147,8 @@ class _Message:
     stamp: int = field(default_factory=now_us)
 
     def _check_common(self) -> None:
-        check_source(self.source)
+        if self.source not in _GOOD_SOURCES:
+            check_source(self.source)
         seq, stamp = self.seq, self.stamp
         if not (type(seq) is int and 0 <= seq < SEQ_LIMIT):
             object.__setattr__(self, "seq", check_uint(1, "seq", seq, 0, SEQ_LIMIT - 1))
@@ -178,7 +179,11 @@ class ExpressionMessage(_Message):
     def __post_init__(self) -> None:
         self._check_common()
         s = object.__setattr__
-        s(self, "category", _EXPRESSIONS[check_uint(10, "category", self.category, 0, 7)])
+        c = self.category
+        if type(c) is int and 0 <= c <= 7:
+            s(self, "category", _EXPRESSIONS[c])
+        elif type(c) is not Expression:
+            s(self, "category", _EXPRESSIONS[check_uint(10, "category", c, 0, 7)])
         if self.confidence is not None:
             s(self, "confidence", check_real(11, "confidence", self.confidence, 0.0, 1.0))
         if self.votes is not None:
