@@ -18,6 +18,7 @@ from .messages import (
     next_seq,
     now_us,
 )
+from .plain import from_plain, to_plain
 
 __all__ = [
     "DEFAULT_MAX_MESSAGE",
@@ -40,6 +41,8 @@ __all__ = [
     "encode",
     "frame",
     "frame_bytes",
+    "from_plain",
+    "to_plain",
     "next_seq",
     "now_us",
     "unframe",

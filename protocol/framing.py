@@ -39,7 +39,7 @@ def cobs_encode(data: bytes | bytearray | memoryview) -> bytes:
     """Consistent Overhead Byte Stuffing (Cheshire & Baker): the result contains no 0x00."""
     data = bytes(data)
     out = bytearray()
-    i, n = 0, len(data)
+    i = 0
     while True:
         z = data.find(0, i, i + 254)
         if z == -1:

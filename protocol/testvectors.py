@@ -10,8 +10,9 @@ import json
 from importlib.resources import files
 from typing import Any
 
-from .categories import Expression
-from .messages import Encoding, ExpressionMessage, FrameMessage, State, StatusMessage
+from .plain import from_plain
+
+__all__ = ["VECTOR_FILES", "from_plain", "load"]
 
 VECTOR_FILES = ("valid.json", "accepted.json", "invalid.json", "streams.json")
 
@@ -22,20 +23,3 @@ def load(name: str) -> list[dict[str, Any]]:
         raise ValueError(f"unknown vector file {name!r}: expected one of {', '.join(VECTOR_FILES)}")
     text = (files("ferhal.protocol") / "vectors" / name).read_text(encoding="utf-8")
     return json.loads(text)  # type: ignore[no-any-return]
-
-
-def from_plain(d: dict[str, Any]) -> ExpressionMessage | FrameMessage | StatusMessage:
-    """Build the message a vector's plain data describes (``data`` is hex)."""
-    d = dict(d)
-    kind = d.pop("kind")
-    if kind == "expression":
-        d["category"] = Expression(d["category"])
-        return ExpressionMessage(**d)
-    if kind == "frame":
-        d["data"] = bytes.fromhex(d["data"])
-        d["encoding"] = Encoding(d["encoding"])
-        return FrameMessage(**d)
-    if kind == "status":
-        d["state"] = State(d["state"])
-        return StatusMessage(**d)
-    raise ValueError(f"unknown kind {kind!r} in a vector")

@@ -118,7 +118,7 @@ def enc(d: dict) -> str:
     return cbor2.dumps(d, canonical=True).hex()
 
 
-def enc_raw(pairs: list[tuple[int, object]]) -> str:
+def enc_raw(pairs: list[tuple[object, object]]) -> str:
     """A map in the given pair order (duplicates allowed), each item encoded by cbor2."""
     head = bytes([0xA0 + len(pairs)]) if len(pairs) < 24 else b"\xb8" + bytes([len(pairs)])
     return head.hex() + "".join(cbor2.dumps(k).hex() + cbor2.dumps(v, canonical=True).hex() for k, v in pairs)
@@ -221,7 +221,7 @@ INVALID = [
 ]
 
 # Streams for the deframer: (name, stream hex, the valid vectors' names that come out, drops)
-_FR = {}
+_FR: dict[str, bytes] = {}
 
 
 def main() -> None:
@@ -233,7 +233,7 @@ def main() -> None:
     accepted = [{"name": n, "hex": h, "message": m} for n, h, m in ACCEPTED]
     invalid = [{"name": n, "hex": h, "rule": r, "why": w} for n, h, r, w in INVALID]
     ex, st = _FR["spec-example"], _FR["status-fault"]
-    body = bytes.fromhex(valid[0]["hex"])
+    body = bytes.fromhex(str(valid[0]["hex"]))
     bad_crc = framed(body)[:-2] + bytes([framed(body)[-2] ^ 0x01]) + b"\x00"
     streams = [
         {"name": "two-frames", "hex": (ex + st).hex(), "messages": ["spec-example", "status-fault"],

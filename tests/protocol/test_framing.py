@@ -5,8 +5,6 @@ from __future__ import annotations
 import os
 
 import pytest
-
-from ferhal import Expression
 from ferhal.protocol import (
     Deframer,
     ExpressionMessage,
@@ -20,6 +18,8 @@ from ferhal.protocol import (
     frame_bytes,
     unframe,
 )
+
+from ferhal import Expression
 
 
 def test_crc_check_value() -> None:

@@ -7,9 +7,8 @@ from importlib.resources import files
 import cbor2
 import pycddl
 import pytest
-from ferhal.protocol.testvectors import from_plain, load
-
 from ferhal.protocol import Deframer, ProtocolError, decode, encode, frame
+from ferhal.protocol.testvectors import from_plain, load
 
 VALID = load("valid.json")
 ACCEPTED = load("accepted.json")
@@ -21,8 +20,9 @@ SCHEMAS = {kind: pycddl.Schema(f"root = {kind}\n" + CDDL) for kind in ("expressi
 
 def test_spec_example_bytes() -> None:
     """PROTOCOL.md's example encodes to exactly the bytes shown, unframed and framed."""
-    from ferhal import Expression
     from ferhal.protocol import ExpressionMessage
+
+    from ferhal import Expression
 
     m = ExpressionMessage(seq=7, stamp=1700000000000000, source="esr9", category=Expression.HAPPY, confidence=0.875)
     assert encode(m).hex(" ") == "a6 00 01 01 07 02 1b 00 06 0a 24 18 1e 40 00 03 64 65 73 72 39 0a 01 0b f9 3b 00"
