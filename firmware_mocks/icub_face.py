@@ -309,6 +309,8 @@ class IcubFaceMock:
             return
         except OSError:
             pass
+        if self._fresh is None:
+            return
         try:
             termios.tcsetattr(master, termios.TCSANOW, self._fresh)
         except termios.error as exc:

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import serial
+from ferhal.protocol import State
 from ferhal.protocol.categories import Expression
 
 from ferhal.drivers import Driver
@@ -30,7 +31,7 @@ from .mapping import FaceMapping, resolve_mapping
 
 log = logging.getLogger(__name__)
 
-OFFLINE, ONLINE, FAULT = 0, 1, 2
+OFFLINE, ONLINE, FAULT = State.OFFLINE, State.ONLINE, State.FAULT
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,8 @@ class IcubFaceDriver(Driver):
         self._closed = False
         self._broken: str | None = None  # set by a failed write; the worker then drops the port
         self._loss = ""  # why the port was last lost
-        self._state, self._detail = OFFLINE, "not opened"
+        self._state: State = OFFLINE
+        self._detail = "not opened"
         self._attempt = 0
         self._last_full = time.monotonic()
         #: counters for status pages and tests
@@ -147,7 +149,7 @@ class IcubFaceDriver(Driver):
     def _online_detail(self) -> str:
         return f"serial port {self.url} open ({self.line.label})"
 
-    def _set_status(self, state: int, detail: str, quiet: bool = False) -> None:
+    def _set_status(self, state: State, detail: str, quiet: bool = False) -> None:
         if (state, detail) != (self._state, self._detail):
             level = logging.DEBUG if quiet else logging.WARNING if state == FAULT else logging.INFO
             log.log(level, "%s", detail)
