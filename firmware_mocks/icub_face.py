@@ -166,13 +166,9 @@ class IcubFaceMock:
 
     def unplug(self) -> None:
         """Take the device away: stop reading, close the pty (the host's port hangs up), remove the link."""
-        thread = self._thread
-        if thread is None:
+        if self._master < 0:
             return
-        self._stop = True
-        os.write(self._wake_w, b"x")
-        thread.join(timeout=5)
-        self._thread = None
+        self.stall()
         if self.link is not None and self.link.is_symlink():
             self.link.unlink(missing_ok=True)
         with self._cond:
@@ -182,6 +178,24 @@ class IcubFaceMock:
             self.path = None
             self._host_open = False
             self._cond.notify_all()
+
+    def stall(self) -> None:
+        """Stop reading (a hung board): the host's writes pile up in the pty until they block."""
+        thread = self._thread
+        if thread is None:
+            return
+        self._stop = True
+        os.write(self._wake_w, b"x")
+        thread.join(timeout=5)
+        self._thread = None
+
+    def resume(self) -> None:
+        """Read again after :meth:`stall`."""
+        if self._thread is not None or self._master < 0:
+            return
+        self._stop = False
+        self._thread = threading.Thread(target=self._read_loop, name=f"icub-face-mock {self.path}", daemon=True)
+        self._thread.start()
 
     def recreate(self, reset: bool = True) -> str:
         """Unplug and plug again (the device node's name changes; the link follows)."""

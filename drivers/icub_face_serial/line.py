@@ -92,6 +92,11 @@ def open_serial(url: str, settings: LineSettings) -> serial.SerialBase:
         )
         port.dtr = settings.dtr
         port.open()
-    except (serial.SerialException, OSError, ValueError, *_TERMIOS_ERRORS) as exc:
+    except _TERMIOS_ERRORS as exc:
+        raise DriverError(
+            f"serial port {url}: the tty refused {settings.label} ({exc.args[-1]}): a pseudo-terminal "
+            "cannot take 7 data bits or parity, and refuses the request when nothing else changes"
+        ) from exc
+    except (serial.SerialException, OSError, ValueError) as exc:
         raise DriverError(f"serial port {url}: cannot open with {settings.label}: {exc}") from exc
     return port

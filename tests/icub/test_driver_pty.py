@@ -138,6 +138,21 @@ def test_unplug_is_reported_and_replug_restores_the_face(mock: IcubFaceMock, ope
         other.close()
 
 
+def test_stalled_board_times_out_writes_and_is_restored(mock: IcubFaceMock, open_icub, wait_until) -> None:
+    drv = open_icub(port=mock.path, gap=0, write_timeout=0.2)
+    mock.stall()  # the board stops reading: the pty fills up and writes block
+    n = 0
+    while drv.status[0] != FAULT and n < 200_000:
+        drv.show("happy" if n % 2 else "sad")
+        n += 1
+    assert drv.status[0] == FAULT and "write failed" in drv.status[1] and "timeout" in drv.status[1].lower()
+    drv.show("surprise")  # remembered while the port is down
+    mock.resume()
+    assert mock.wait_for(lambda m: m.state.codes == {"L": 0x08, "R": 0x08, "M": 0x16, "S": 0x70}, timeout=10)
+    assert wait_until(lambda: drv.status[0] == ONLINE)
+    assert drv.stats["losses"] == 1 and drv.stats["reconnects"] == 1
+
+
 def test_recreated_device_is_noticed_without_a_show(mock: IcubFaceMock, open_icub, tmp_path: Path) -> None:
     drv = open_icub(port=str(tmp_path / "ttyICUB"))
     drv.show("contempt")
