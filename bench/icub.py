@@ -94,51 +94,56 @@ def bench_raw(mock: IcubFaceMock, data: bytes, n: int) -> list[float]:
 
 
 def ms(x: float) -> str:
-    return f"{x * 1e3:7.3f}"
+    return f"{x * 1e3:.3f}"
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("-n", type=int, default=300, help="shows per scenario")
     args = parser.parse_args(argv)
-    line = LineSettings()
+    scenarios = [
+        ("4 parts (happy<->surprise)", Expression.HAPPY, Expression.SURPRISE, False),
+        ("4 parts, --drain", Expression.HAPPY, Expression.SURPRISE, True),
+        ("3 parts (neutral<->anger)", Expression.NEUTRAL, Expression.ANGER, False),
+        ("1 part (happy<->sad: mouth)", Expression.HAPPY, Expression.SAD, False),
+    ]
+    rows = []
     with tempfile.TemporaryDirectory() as tmp, IcubFaceMock() as mock:
         mapping = Path(tmp) / "bench.toml"
         mapping.write_text('[surprise]\nemotion = "sur"\nparts = "LRMS"\n')  # happy <-> surprise: 4 parts
-        drv = IcubFaceDriver(mock.path, mapping=str(mapping), line=line)
-        scenarios = [
-            ("4 parts (happy<->surprise, LRMS)", Expression.HAPPY, Expression.SURPRISE),
-            ("3 parts (neutral<->anger)", Expression.NEUTRAL, Expression.ANGER),
-            ("1 part (happy<->sad, mouth)", Expression.HAPPY, Expression.SAD),
-        ]
-        rows = []
-        for name, a, b in scenarios:
-            if name.startswith("1 part"):
-                base, before = mock.bytes_received, drv.stats["bytes"]
-                drv.show(b)  # settle S and the brows so only the mouth changes
-                wait_bytes(mock, base + drv.stats["bytes"] - before)
-            lat, ret, cmds, nbytes = bench_driver(mock, drv, a, b, args.n)
+        for name, a, b, drain in scenarios:
+            line = LineSettings(drain=drain)
+            with IcubFaceDriver(mock.path, mapping=str(mapping), line=line) as drv:
+                if name.startswith("1 part"):
+                    base, before = mock.bytes_received, drv.stats["bytes"]
+                    drv.show(b)  # settle the eyelids and brows so only the mouth changes
+                    wait_bytes(mock, base + drv.stats["bytes"] - before)
+                lat, ret, cmds, nbytes = bench_driver(mock, drv, a, b, args.n)
+                faces = [[c.encode() for c in drv.planner.commands_for(e)] for e in (b, a)]
             gaps = (cmds - 1) * line.gap
-            floor = nbytes * line.bits_per_byte / line.baudrate + gaps
-            faces = [[c.encode() for c in drv.planner.commands_for(e)] for e in (b, a)]
+            wire = nbytes * line.bits_per_byte / line.baudrate
             ref = bench_reference(mock, faces, args.n, line.gap)  # it always writes the whole face
             raw = bench_raw(mock, b"".join(faces[0])[:nbytes], args.n)
-            rows.append((name, cmds, nbytes, floor, gaps, lat, ret, ref, raw))
-        drv.close()
+            rows.append((name, cmds, nbytes, wire, gaps, lat, ret, ref, raw))
 
-    print("machine: 2 cores, shared with other jobs (noisy); pty, so no real baud timing")
-    print(f"{'scenario':36} {'cmds':>4} {'bytes':>5} {'floor ms':>9} {'p50 ms':>8} {'p99 ms':>8} "
-          f"{'ovh p50':>8} {'ovh p99':>8} {'ref p50':>8} {'raw p50':>8} {'drv/ref':>7}")
-    for name, cmds, nbytes, floor, gaps, lat, ret, ref, raw in rows:
+    print("machine: 2 cores, shared with other jobs (noisy). The mock is on a pty: no baud timing, so the")
+    print("'floor' is computed (bytes x 10 bits / 9600 + 1 ms gaps) and 'overhead' = measured - gaps.")
+    print()
+    print("| scenario | cmds | bytes | floor ms (computed) | show->last byte p50 / p99 ms | overhead p50 / p99 ms "
+          "| show() returns p50 ms | reference-style p50 ms | ferhal / reference | raw write p50 ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name, cmds, nbytes, wire, gaps, lat, ret, ref, raw in rows:
         p50, p99 = pct(lat, 0.5), pct(lat, 0.99)
         ref50 = pct(ref, 0.5)
-        print(f"{name:36} {cmds:>4} {nbytes:>5} {ms(floor):>9} {ms(p50):>8} {ms(p99):>8} "
-              f"{ms(p50 - gaps):>8} {ms(p99 - gaps):>8} {ms(ref50):>8} {ms(pct(raw, 0.5)):>8} "
-              f"{p50 / ref50:7.3f}")
-        print(f"{'':36} show() returns: p50 {ms(pct(ret, 0.5))} ms; projected on a real 9600 7E1 line: "
-              f"p50 {ms(floor + p50 - gaps)} ms, p99 {ms(floor + p99 - gaps)} ms "
-              f"(floor + {ms(p50 - gaps).strip()} / {ms(p99 - gaps).strip()} ms; goal <= 2 ms over floor: "
-              f"{'met' if p99 - gaps <= 0.002 else 'p50 ' + ('met' if p50 - gaps <= 0.002 else 'missed')})")
+        print(f"| {name} | {cmds} | {nbytes} | {ms(wire + gaps)} | {ms(p50)} / {ms(p99)} | "
+              f"{ms(p50 - gaps)} / {ms(p99 - gaps)} | {ms(pct(ret, 0.5))} | {ms(ref50)} | "
+              f"{p50 / ref50:.3f} | {ms(pct(raw, 0.5))} |")
+    print()
+    for name, _cmds, _nbytes, wire, gaps, lat, _ret, _ref, _raw in rows:
+        over50, over99 = pct(lat, 0.5) - gaps, pct(lat, 0.99) - gaps
+        verdict = "met" if over99 <= 0.002 else "met at p50 only" if over50 <= 0.002 else "missed"
+        print(f"{name}: goal 'within 2 ms of the floor' {verdict} "
+              f"(floor {ms(wire + gaps)} ms + overhead {ms(over50)} / {ms(over99)} ms at p50 / p99)")
     print(f"mean over all driver shows: {statistics.mean(x for r in rows for x in r[5]) * 1e3:.3f} ms")
     return 0
 

@@ -330,8 +330,29 @@ class IcubFaceMock:
         except termios.error as exc:
             log.debug("cannot reset the line settings: %s", exc)
 
+    def _mark_line(self, master: int) -> None:
+        """Set IGNBRK on the line once the host has configured it (it has written to us).
+
+        Linux refuses a tcsetattr on a pty that changes nothing it can apply, and a 7E1 request
+        on a pty already at 9600 raw is exactly that (data bits and parity are forced to 8N1);
+        so a host reopening the port would fail. IGNBRK (ignore a BREAK on the host's input,
+        which never carries one here) is cleared by every raw-mode host, so its next open is
+        always a change. Only done after data arrived, so it never races the host's own setup.
+        """
+        try:
+            attrs = termios.tcgetattr(master)
+            if not attrs[0] & termios.IGNBRK:
+                attrs[0] |= termios.IGNBRK
+                termios.tcsetattr(master, termios.TCSANOW, attrs)
+        except termios.error as exc:
+            log.debug("cannot mark the line settings: %s", exc)
+
     def _ingest(self, data: bytes, perf: float) -> None:
         speed = self.line_speed()
+        with self._cond:
+            master = self._master
+        if master >= 0:
+            self._mark_line(master)
         now = time.time()
         changed = False
         with self._cond:

@@ -166,7 +166,8 @@ class IcubFaceDriver(Driver):
                 written = ser.write(data)
                 if written is not None and written != len(data):
                     raise serial.SerialException(f"short write ({written} of {len(data)} bytes)")
-                ser.flush()
+                if self.line.drain:
+                    ser.flush()
                 self.planner.mark_shown(command)
                 self.stats["commands"] += 1
                 self.stats["bytes"] += len(data)

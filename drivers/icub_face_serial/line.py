@@ -36,6 +36,9 @@ class LineSettings:
     write_timeout: float = 1.0
     #: seconds between two command writes (the reference module's 1 ms)
     gap: float = 0.001
+    #: wait for each command to leave the UART (tcdrain) before the gap, so the gap is silence on
+    #: the wire; off by default like the reference module (and tcdrain has no timeout of its own)
+    drain: bool = False
     #: seconds the watcher's read waits, i.e. how soon a silent device loss is noticed
     poll: float = 0.2
 

@@ -233,9 +233,6 @@ def test_a_restarted_driver_opens_the_same_running_board(mock: IcubFaceMock) -> 
             drv.show(expression)
             assert drv.status[0] == ONLINE
             assert mock.wait_for(lambda m, e=expression: m.state.mouth == (0x0B if e == "happy" else 0x38))
-        # a pty refuses a 7E1 request that changes nothing it can apply, so the board resets the
-        # line when the host lets go; wait until it has seen that (a real restart takes longer)
-        assert mock.wait_for(lambda m: not m.host_open)
 
 
 def test_closed_driver_rejects_show_and_is_offline(mock: IcubFaceMock) -> None:
