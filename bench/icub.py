@@ -130,13 +130,13 @@ def main(argv: list[str] | None = None) -> int:
     print("'floor' is computed (bytes x 10 bits / 9600 + 1 ms gaps) and 'overhead' = measured - gaps.")
     print()
     print("| scenario | cmds | bytes | floor ms (computed) | show->last byte p50 / p99 ms | overhead p50 / p99 ms "
-          "| show() returns p50 ms | reference-style p50 ms | ferhal / reference | raw write p50 ms |")
+          "| show() returns p50 ms | reference-style p50 / p99 ms | ferhal / reference (p50) | raw write p50 ms |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name, cmds, nbytes, wire, gaps, lat, ret, ref, raw in rows:
         p50, p99 = pct(lat, 0.5), pct(lat, 0.99)
         ref50 = pct(ref, 0.5)
         print(f"| {name} | {cmds} | {nbytes} | {ms(wire + gaps)} | {ms(p50)} / {ms(p99)} | "
-              f"{ms(p50 - gaps)} / {ms(p99 - gaps)} | {ms(pct(ret, 0.5))} | {ms(ref50)} | "
+              f"{ms(p50 - gaps)} / {ms(p99 - gaps)} | {ms(pct(ret, 0.5))} | {ms(ref50)} / {ms(pct(ref, 0.99))} | "
               f"{p50 / ref50:.3f} | {ms(pct(raw, 0.5))} |")
     print()
     for name, _cmds, _nbytes, wire, gaps, lat, _ret, _ref, _raw in rows:
