@@ -217,6 +217,9 @@ class IcubFaceDriver(Driver):
                 else:
                     self._watch(ser)
                     self._maybe_refresh()
+                    with self._cond:
+                        if self._broken is None and self._ser is ser:
+                            self._attempt = 0  # the port survived a poll: back off from the start
         except Exception:  # pragma: no cover - a bug here must not leave a silent driver
             log.exception("icub face driver worker crashed")
             with self._cond:
@@ -237,7 +240,8 @@ class IcubFaceDriver(Driver):
                     self._lost(f"read failed: {exc}")
             return
         if data:
-            self.stats["rx_bytes"] += len(data)
+            with self._cond:
+                self.stats["rx_bytes"] += len(data)
 
     def _wait_time(self) -> float:
         if self.refresh is None:
@@ -287,7 +291,6 @@ class IcubFaceDriver(Driver):
                 ser.close()
                 return False
             self._ser = ser
-            self._attempt = 0
             self.stats["reconnects"] += 1
             self.planner.forget()
             self._set_status(ONLINE, self._online_detail())

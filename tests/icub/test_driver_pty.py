@@ -164,6 +164,16 @@ def test_recreated_device_is_noticed_without_a_show(mock: IcubFaceMock, open_icu
     assert drv.stats["reconnects"] == 2 and drv.stats["losses"] == 2
 
 
+def test_reconnecting_gives_up_after_the_configured_attempts(mock: IcubFaceMock, open_icub, tmp_path: Path,
+                                                             wait_until) -> None:
+    drv = open_icub(port=str(tmp_path / "ttyICUB"), reconnect_attempts=2, reconnect_maximum=0.05)
+    mock.unplug()
+    assert wait_until(lambda: "gave up after 2 reconnect attempts" in drv.status[1])
+    assert drv.status[0] == FAULT
+    drv.show("happy")  # still accepted (remembered), nothing to write to
+    assert drv.face == {"L": 0x02, "R": 0x02, "M": 0x0B, "S": 0x70}
+
+
 def test_periodic_full_refresh(mock: IcubFaceMock, open_icub) -> None:
     drv = open_icub(port=mock.path, refresh=0.1)
     drv.show("happy")
