@@ -135,7 +135,7 @@ class IcubFaceMock:
 
     def plug(self, reset: bool = True) -> str:
         """Create a fresh pty (a new device node), point the link at it, start reading; returns its path."""
-        if self._thread is not None:
+        if self._master >= 0:
             raise RuntimeError("the mock device is already plugged in")
         master, slave = os.openpty()
         os.set_blocking(master, False)
@@ -213,7 +213,7 @@ class IcubFaceMock:
         self._wake_r = self._wake_w = -1
 
     def __enter__(self) -> IcubFaceMock:
-        return self.start() if self._thread is None else self
+        return self.start() if self._master < 0 else self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -318,11 +318,16 @@ class IcubFaceMock:
             self._host_open = False
             self._parser.reset()
         try:
-            os.read(master, 1)  # still no host? (a new one may have opened in the meantime)
+            data = os.read(master, 4096)  # still no host? (a new one may have opened meanwhile)
         except BlockingIOError:
             return
         except OSError:
-            pass
+            data = b""
+        if data:
+            with self._cond:
+                self._host_open = True
+            self._ingest(data, time.perf_counter())
+            return
         if self._fresh is None:
             return
         try:
