@@ -1,0 +1,108 @@
+"""The expression manager: the mirrored application that routes the model's output to the robots.
+
+Each node whose topology gives it a ``manager`` runs one instance in its own role. The
+publisher's instance takes the FER output, applies the reference robot-side filter (the mode of
+the last N = 6 categories if it occurs at least 3 times, else Neutral; HARDWARE.md §1) and, only
+when the smoothed category changes, *decides*: the decision is a mirrored result, received by
+every other instance. Each instance then publishes the decision to its own output topics
+(retained, so a driver that restarts shows the current expression at once).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import Counter
+from typing import Any
+
+from ferhal.protocol import Expression, ExpressionMessage, next_seq
+
+from .mirror import Mirror, mirrored
+
+log = logging.getLogger(__name__)
+
+
+class ExpressionManager:
+    """One mirrored instance of the manager; ``run(stop)`` serves until ``stop`` is set."""
+
+    def __init__(
+        self,
+        bus: Any,
+        role: str,
+        *,
+        input: str = "ferhal/expressions/esr9",
+        outputs: list[str] | None = None,
+        window: int = 6,
+        min_count: int = 3,
+        fallback: Expression | str = Expression.NEUTRAL,
+        publisher: str | None = None,
+        namespace: str = "ferhal/mirror/manager",
+    ) -> None:
+        from ferhal.fer.smoothing import ModeFilter
+
+        self.bus = bus
+        self.role = role
+        self.input = input
+        self.outputs = list(outputs if outputs is not None else [])
+        self.mirror = Mirror(bus, role, namespace=namespace, publishers={"decide": publisher or role})
+        self.filter = ModeFilter(window, min_count, Expression.parse(fallback))
+        self._current: Expression | None = None
+        self._seq = 0
+        self.stats: Counter[str] = Counter()
+
+    @property
+    def computes(self) -> bool:
+        """True on the publisher's instance."""
+        return self.mirror.computes("decide", None)
+
+    @mirrored()
+    def decide(self, msg: ExpressionMessage) -> ExpressionMessage | None:
+        """Smooth one model output; a decision only when the smoothed category changes."""
+        smoothed = self.filter.update(msg.raw if msg.raw is not None else msg.category)
+        if smoothed == self._current:
+            return None
+        self._current = smoothed
+        self._seq = next_seq(self._seq)
+        return ExpressionMessage(
+            category=smoothed,
+            raw=msg.raw if msg.raw is not None else msg.category,
+            confidence=msg.confidence,
+            face=msg.face,
+            frame=msg.frame,
+            stamp=msg.stamp,  # the capture stamp travels on, for end-to-end latency
+            source=self.role,
+            seq=self._seq,
+        )
+
+    def emit(self, decision: ExpressionMessage) -> None:
+        """Publish a decision to this instance's robot topics."""
+        for topic in self.outputs:
+            self.bus.publish(topic, decision, qos=1, retain=True)
+        self.stats["emitted"] += 1
+        log.info("%s: %s -> %s", self.role, decision.category.label, ", ".join(self.outputs) or "(no outputs)")
+
+    def run(self, stop: threading.Event) -> None:
+        """Serve: compute (publisher) or receive (others) decisions until ``stop`` is set."""
+        if self.computes:
+            stream = self.bus.messages(self.input)
+            try:
+                while not stop.is_set():
+                    item = stream.get(timeout=0.25)
+                    if item is None:
+                        continue
+                    _topic, msg = item
+                    if not isinstance(msg, ExpressionMessage):
+                        self.stats["ignored"] += 1
+                        continue
+                    decision = self.decide(msg)
+                    if decision is not None:
+                        self.emit(decision)
+            finally:
+                stream.close()
+        else:
+            self.mirror.listen("decide")
+            while not stop.is_set():
+                decision = self.decide(timeout=0.25)
+                if decision is not None:
+                    self.emit(decision)
+        self.mirror.close()
