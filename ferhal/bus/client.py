@@ -1,0 +1,537 @@
+"""The bus client: protocol messages over MQTT 3.1.1 with paho, reconnecting and resubscribing by itself.
+
+One ``Bus`` is one MQTT connection. Handlers run on paho's network thread; the queue forms
+(``messages``, ``latest``) hand messages to the caller's thread without ever blocking it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import os
+import re
+import secrets
+import socket
+import ssl
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from types import TracebackType
+from typing import Any
+
+import paho.mqtt.client as mqtt
+from paho.mqtt.enums import CallbackAPIVersion, MQTTErrorCode
+
+from ferhal.errors import ConfigError
+from ferhal.protocol import ProtocolError
+from ferhal.protocol.errors import FerhalError
+
+from .queues import Latest, MessageStream
+from .topics import check_node, check_pattern, check_topic, matches, status_topic
+from .url import DEFAULT_URL, BrokerURL, parse_url
+
+log = logging.getLogger("ferhal.bus")
+
+Handler = Callable[[str, Any], None]
+_SEQ_MODULO = 2**32
+#: SUBACKs remembered for waiting subscribers (a subscriber waits only for its own packet id)
+_ACK_MEMORY = 256
+#: log a repeated per-message problem this often, so a flood of bad input does not flood the log
+_LOG_FIRST, _LOG_EVERY = 10, 1000
+
+
+class BusError(FerhalError, ConnectionError):
+    """The broker cannot be reached, refused us, or the bus is already closed."""
+
+
+@dataclass(frozen=True)
+class BusStats:
+    """Counters of one bus (a snapshot); ``stats.undecodable`` or ``stats["undecodable"]``."""
+
+    received: int = 0
+    undecodable: int = 0
+    handler_errors: int = 0
+    dropped: int = 0
+    published: int = 0
+    publish_failed: int = 0
+    connects: int = 0
+    disconnects: int = 0
+
+    def __getitem__(self, name: str) -> int:
+        return int(getattr(self, name))
+
+    def as_dict(self) -> dict[str, int]:
+        """The counters as a plain dict."""
+        return asdict(self)
+
+
+class Subscription:
+    """One handler on one topic filter; ``cancel()`` ends it (unsubscribing when it was the last)."""
+
+    def __init__(self, bus: Bus, pattern: str, handler: Handler, qos: int, raw: bool) -> None:
+        self.bus = bus
+        self.pattern = pattern
+        self.handler = handler
+        self.qos = qos
+        self.raw = raw
+
+    def cancel(self) -> None:
+        """Stop calling the handler; idempotent."""
+        self.bus.unsubscribe(self)
+
+    def __repr__(self) -> str:
+        return f"Subscription({self.pattern!r}, raw={self.raw})"
+
+
+class Bus:
+    """A connection to an MQTT broker speaking protocol v1; make one with :func:`connect`."""
+
+    def __init__(
+        self,
+        url: BrokerURL,
+        *,
+        node: str | None = None,
+        keepalive: int = 30,
+        client_id: str | None = None,
+        ca_file: str | None = None,
+        reconnect_min: float = 0.5,
+        reconnect_max: float = 30.0,
+        queue_size: int = 1000,
+    ) -> None:
+        self.url = url
+        self.node = check_node(node) if node is not None else None
+        self.queue_size = queue_size
+        self._keepalive = keepalive
+        self._lock = threading.RLock()
+        self._subs: list[Subscription] = []
+        self._sinks: set[MessageStream | Latest] = set()
+        self._counts: dict[str, int] = dict.fromkeys(BusStats.__dataclass_fields__, 0)
+        self._acks: OrderedDict[int, list[Any]] = OrderedDict()
+        self._ack_cond = threading.Condition(self._lock)
+        self._connack = threading.Event()
+        self._connack_error: str | None = None
+        self._connected = threading.Event()
+        self._closed = False
+        self._seq = itertools.count()
+        self._status: tuple[int, str] | None = None
+        self._status_seq_lock = threading.Lock()
+
+        self._client = mqtt.Client(
+            callback_api_version=CallbackAPIVersion.VERSION2,
+            client_id=client_id or _client_id(self.node),
+            clean_session=True,
+            protocol=mqtt.MQTTv311,
+        )
+        self._client.enable_logger(logging.getLogger("ferhal.bus.paho"))
+        if url.username is not None:
+            self._client.username_pw_set(url.username, url.password)
+        if url.tls:
+            ca = ca_file or url.ca_file
+            if ca is not None and not os.path.isfile(ca):
+                raise ConfigError(f"CA file {ca!r} for {url} does not exist")
+            self._client.tls_set(ca_certs=ca, cert_reqs=ssl.CERT_REQUIRED)
+        elif ca_file is not None:
+            raise ConfigError(f"ca_file {ca_file!r} given for {url}: a CA file needs an mqtts:// URL")
+        self._client.reconnect_delay_set(min_delay=reconnect_min, max_delay=reconnect_max)  # type: ignore[arg-type]
+        self._client.on_pre_connect = self._on_pre_connect
+        self._client.on_connect = self._on_connect
+        self._client.on_connect_fail = self._on_connect_fail
+        self._client.on_disconnect = self._on_disconnect
+        self._client.on_message = self._on_message
+        self._client.on_subscribe = self._on_subscribe
+
+    # -- connection ------------------------------------------------------------------------
+
+    def _start(self, timeout: float) -> None:
+        """Connect and wait for CONNACK; BusError when the broker is unreachable or refuses."""
+        self._client.connect_timeout = timeout
+        try:
+            self._client.connect(self.url.host, self.url.port, keepalive=self._keepalive)
+        except socket.gaierror as exc:
+            raise BusError(f"cannot resolve broker host {self.url.host!r} of {self.url}: {exc}") from None
+        except ssl.SSLError as exc:
+            raise BusError(f"TLS handshake with broker {self.url} failed: {exc}") from None
+        except (OSError, TimeoutError) as exc:
+            reason = exc.strerror or str(exc) or type(exc).__name__
+            raise BusError(f"cannot reach broker {self.url}: {reason}") from None
+        self._client.loop_start()
+        if not self._connack.wait(timeout):
+            self._abort()
+            raise BusError(f"broker {self.url} did not answer CONNECT within {timeout:g} s")
+        if self._connack_error is not None:
+            self._abort()
+            raise BusError(f"broker {self.url} refused the connection: {self._connack_error}")
+
+    def _abort(self) -> None:
+        self._closed = True
+        self._client.disconnect()
+        self._client.loop_stop()
+
+    @property
+    def connected(self) -> bool:
+        """Whether the connection is up right now (it comes back by itself after a loss)."""
+        return self._connected.is_set()
+
+    def wait_connected(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` seconds for the connection to be up; True if it is."""
+        return self._connected.wait(timeout)
+
+    def _on_pre_connect(self, client: mqtt.Client, userdata: Any) -> None:
+        # The will is fixed at CONNECT, so each (re)connect gets a fresh offline message.
+        if self.node is not None:
+            will = self._status_message(0, "")
+            client.will_set(status_topic(self.node), will, qos=1, retain=True)
+
+    def _on_connect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any, props: Any) -> None:
+        if reason.is_failure:
+            self._connack_error = str(reason)
+            log.error("broker %s refused the connection: %s", self.url, reason)
+            self._connack.set()
+            return
+        self._connack_error = None
+        with self._lock:
+            self._counts["connects"] += 1
+            patterns = self._patterns()
+            status = self._status
+        if self._counts["connects"] > 1:
+            log.info("reconnected to %s; resubscribing %d filter(s)", self.url, len(patterns))
+        if patterns:
+            client.subscribe(list(patterns.items()))
+        self._connected.set()
+        if status is not None and self.node is not None:
+            self._publish_status(*status)
+        self._connack.set()
+
+    def _on_connect_fail(self, client: mqtt.Client, userdata: Any) -> None:
+        log.debug("connecting to %s failed; retrying with backoff", self.url)
+
+    def _on_disconnect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any, props: Any) -> None:
+        was = self._connected.is_set()
+        self._connected.clear()
+        if was:
+            with self._lock:
+                self._counts["disconnects"] += 1
+            if not self._closed:
+                log.warning("lost the connection to %s (%s); reconnecting", self.url, reason)
+
+    # -- publishing ------------------------------------------------------------------------
+
+    def publish(self, topic: str, message: Any, qos: int = 0, retain: bool = False) -> bool:
+        """Publish a protocol message (encoded here) or raw bytes; False if it could not be sent now.
+
+        QoS 0 messages published while the connection is down are dropped (and counted);
+        QoS 1/2 messages wait in paho's queue and go out after the reconnect.
+        """
+        if self._closed:
+            raise BusError(f"bus to {self.url} is closed: cannot publish on {topic!r}")
+        check_topic(topic)
+        if qos not in (0, 1, 2):
+            raise ConfigError(f"qos {qos!r} is invalid: MQTT QoS is 0, 1 or 2")
+        payload = _payload(message)
+        info = self._client.publish(topic, payload, qos=qos, retain=retain)
+        ok = info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS
+        with self._lock:
+            self._counts["published" if ok else "publish_failed"] += 1
+        return ok
+
+    # -- status ----------------------------------------------------------------------------
+
+    def set_status(self, state: int, detail: str = "") -> None:
+        """Publish this node's status (retained, ``ferhal/status/<node>``); re-sent after every reconnect."""
+        if self.node is None:
+            raise ConfigError("set_status needs a node name: connect(url, node='...')")
+        from ferhal.protocol import State
+
+        try:
+            state = State(state)
+        except ValueError:
+            raise ConfigError(f"status state {state!r} is invalid: 0 offline, 1 online, 2 fault") from None
+        detail = detail or ""
+        if not isinstance(detail, str) or len(detail.encode("utf-8")) > 256:
+            raise ConfigError(f"status detail {detail!r} must be a string of at most 256 UTF-8 bytes")
+        with self._lock:
+            self._status = (int(state), detail)
+        if self._connected.is_set():
+            self._publish_status(int(state), detail)
+
+    @property
+    def status(self) -> tuple[int, str] | None:
+        """The (state, detail) last set with set_status, or None."""
+        return self._status
+
+    def _status_message(self, state: int, detail: str) -> Any:
+        from ferhal.protocol import State, StatusMessage, now_us
+
+        assert self.node is not None
+        with self._status_seq_lock:
+            seq = next(self._seq) % _SEQ_MODULO
+        return StatusMessage(
+            state=State(state), detail=detail or None, source=self.node, seq=seq, stamp=now_us()
+        )
+
+    def _publish_status(self, state: int, detail: str) -> Any:
+        assert self.node is not None
+        msg = self._status_message(state, detail)
+        return self._client.publish(status_topic(self.node), _payload(msg), qos=1, retain=True)
+
+    # -- subscribing -----------------------------------------------------------------------
+
+    def subscribe(
+        self, pattern: str, handler: Handler, *, qos: int = 0, raw: bool = False, timeout: float = 5.0
+    ) -> Subscription:
+        """Call ``handler(topic, message)`` for every message on ``pattern`` (on the network thread).
+
+        Payloads are decoded with ``ferhal.protocol.decode``; undecodable ones are logged and
+        counted, never passed on. ``raw=True`` passes the payload bytes instead. Waits up to
+        ``timeout`` seconds for the broker's SUBACK, so a message published after this returns
+        is delivered.
+        """
+        if self._closed:
+            raise BusError(f"bus to {self.url} is closed: cannot subscribe to {pattern!r}")
+        check_pattern(pattern)
+        if qos not in (0, 1, 2):
+            raise ConfigError(f"qos {qos!r} is invalid: MQTT QoS is 0, 1 or 2")
+        sub = Subscription(self, pattern, handler, qos, raw)
+        with self._lock:
+            self._subs.append(sub)
+            wanted = self._patterns()[pattern]
+        if not self._connected.is_set():
+            return sub  # subscribed by on_connect when the connection comes (back)
+        rc, mid = self._client.subscribe(pattern, wanted)
+        if rc != MQTTErrorCode.MQTT_ERR_SUCCESS or threading.current_thread() is self._client._thread:
+            return sub  # not connected after all, or called from a handler: on_connect / no wait
+        codes = self._wait_ack(mid, timeout)
+        if codes is None:
+            log.warning("no SUBACK for %r from %s within %g s; keeping the subscription", pattern, self.url,
+                        timeout)
+        elif any(getattr(c, "is_failure", False) for c in codes):
+            with self._lock:
+                self._subs.remove(sub)
+            raise BusError(f"broker {self.url} refused the subscription to {pattern!r}")
+        return sub
+
+    def unsubscribe(self, sub: Subscription) -> None:
+        """End one subscription; the filter is unsubscribed at the broker when no one else uses it."""
+        with self._lock:
+            if sub not in self._subs:
+                return
+            self._subs.remove(sub)
+            still_used = any(s.pattern == sub.pattern for s in self._subs)
+        if not still_used and not self._closed and self._connected.is_set():
+            self._client.unsubscribe(sub.pattern)
+
+    def messages(
+        self, pattern: str, timeout: float | None = None, *, maxsize: int | None = None, raw: bool = False
+    ) -> MessageStream:
+        """Iterate (topic, message) on ``pattern``; iteration ends after ``timeout`` s idle or at close.
+
+        The queue holds at most ``maxsize`` messages (default the bus's ``queue_size``); when the
+        consumer falls behind, the oldest are dropped and counted.
+        """
+        stream = MessageStream(maxsize or self.queue_size, timeout)
+        self._attach(stream, pattern, raw)
+        return stream
+
+    def latest(self, pattern: str, *, raw: bool = False) -> Latest:
+        """Keep-latest subscription (for frames): ``get(timeout)`` returns the newest untaken message."""
+        slot = Latest()
+        self._attach(slot, pattern, raw)
+        return slot
+
+    def _attach(self, sink: MessageStream | Latest, pattern: str, raw: bool) -> None:
+        def feed(topic: str, message: Any) -> None:
+            before = sink.dropped
+            sink.put((topic, message))
+            if sink.dropped != before:
+                with self._lock:
+                    self._counts["dropped"] += sink.dropped - before
+
+        sub = self.subscribe(pattern, feed, raw=raw)
+        with self._lock:
+            self._sinks.add(sink)
+
+        def on_close() -> None:
+            with self._lock:
+                self._sinks.discard(sink)
+            sub.cancel()
+
+        sink._on_close = on_close
+
+    def _patterns(self) -> dict[str, int]:
+        """Every filter in use with the highest QoS asked for it (caller holds the lock)."""
+        wanted: dict[str, int] = {}
+        for s in self._subs:
+            wanted[s.pattern] = max(wanted.get(s.pattern, 0), s.qos)
+        return wanted
+
+    def _on_subscribe(self, client: mqtt.Client, userdata: Any, mid: int, codes: Any, props: Any) -> None:
+        with self._ack_cond:
+            self._acks[mid] = list(codes)
+            while len(self._acks) > _ACK_MEMORY:
+                self._acks.popitem(last=False)
+            self._ack_cond.notify_all()
+
+    def _wait_ack(self, mid: int, timeout: float) -> list[Any] | None:
+        deadline = time.monotonic() + timeout
+        with self._ack_cond:
+            while mid not in self._acks:
+                left = deadline - time.monotonic()
+                if left <= 0 or self._closed:
+                    return None
+                self._ack_cond.wait(min(left, 1.0))
+            return self._acks.pop(mid)
+
+    # -- receiving -------------------------------------------------------------------------
+
+    def _on_message(self, client: mqtt.Client, userdata: Any, msg: mqtt.MQTTMessage) -> None:
+        topic = msg.topic
+        payload = bytes(msg.payload)
+        with self._lock:
+            self._counts["received"] += 1
+            subs = [s for s in self._subs if matches(s.pattern, topic)]
+        if not subs:
+            return
+        decoded: Any = None
+        if any(not s.raw for s in subs):
+            decoded = self._decode(topic, payload)
+        for s in subs:
+            if s.raw:
+                self._call(s, topic, payload)
+            elif decoded is not None:
+                self._call(s, topic, decoded)
+
+    def _decode(self, topic: str, payload: bytes) -> Any:
+        from ferhal.protocol import decode
+
+        try:
+            return decode(payload)
+        except ProtocolError as exc:
+            reason = str(exc)
+        except Exception as exc:  # a decoder bug must not kill the network thread either
+            reason = f"decoder failed: {type(exc).__name__}: {exc}"
+        with self._lock:
+            self._counts["undecodable"] += 1
+            n = self._counts["undecodable"]
+        if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
+            log.warning(
+                "undecodable payload (%d bytes) on %r: %s [%d so far]", len(payload), topic, reason, n
+            )
+        return None
+
+    def _call(self, sub: Subscription, topic: str, message: Any) -> None:
+        try:
+            sub.handler(topic, message)
+        except Exception:
+            with self._lock:
+                self._counts["handler_errors"] += 1
+                n = self._counts["handler_errors"]
+            if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
+                log.exception(
+                    "handler %r for %r raised on %r [%d so far]", sub.handler, sub.pattern, topic, n
+                )
+
+    # -- lifetime --------------------------------------------------------------------------
+
+    @property
+    def stats(self) -> BusStats:
+        """A snapshot of this bus's counters."""
+        with self._lock:
+            return BusStats(**self._counts)
+
+    @property
+    def closed(self) -> bool:
+        """Whether close() was called."""
+        return self._closed
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Publish the node's offline status, disconnect cleanly (no will), end every queue; idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            sinks = list(self._sinks)
+        if self.node is not None and self._connected.is_set():
+            try:
+                info = self._publish_status(0, "")
+                info.wait_for_publish(timeout)
+            except (RuntimeError, ValueError) as exc:
+                log.warning("could not publish the offline status of %r: %s", self.node, exc)
+        self._client.disconnect()
+        self._client.loop_stop()
+        self._connected.clear()
+        for sink in sinks:
+            sink.close()
+        with self._ack_cond:
+            self._ack_cond.notify_all()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else "connected" if self.connected else "reconnecting"
+        return f"<Bus {self.url} node={self.node!r} {state}>"
+
+
+def connect(
+    url: str = DEFAULT_URL,
+    node: str | None = None,
+    *,
+    timeout: float = 5.0,
+    keepalive: int = 30,
+    client_id: str | None = None,
+    ca_file: str | None = None,
+    reconnect_min: float = 0.5,
+    reconnect_max: float = 30.0,
+    queue_size: int = 1000,
+) -> Bus:
+    """Connect to the broker at ``url`` and wait for its CONNACK (at most ``timeout`` seconds).
+
+    ``node`` names this process on the bus: its status goes to ``ferhal/status/<node>`` (retained)
+    and its MQTT will is its own offline status. ConfigError for a bad URL or option, BusError when
+    the broker cannot be reached or refuses.
+    """
+    if timeout <= 0:
+        raise ConfigError(f"timeout {timeout!r} must be positive seconds")
+    if not 0 < reconnect_min <= reconnect_max:
+        raise ConfigError(
+            f"reconnect delays {reconnect_min!r}..{reconnect_max!r} must satisfy 0 < min <= max"
+        )
+    if queue_size < 1:
+        raise ConfigError(f"queue_size {queue_size!r} must be at least 1")
+    bus = Bus(
+        parse_url(url),
+        node=node,
+        keepalive=keepalive,
+        client_id=client_id,
+        ca_file=ca_file,
+        reconnect_min=reconnect_min,
+        reconnect_max=reconnect_max,
+        queue_size=queue_size,
+    )
+    bus._start(timeout)
+    return bus
+
+
+def _payload(message: Any) -> bytes:
+    """Bytes go as they are; anything else must be a protocol message and is encoded."""
+    if isinstance(message, bytes | bytearray | memoryview):
+        return bytes(message)
+    from ferhal.protocol import encode
+
+    return bytes(encode(message))
+
+
+def _client_id(node: str | None) -> str:
+    """An MQTT 3.1.1 client id every server must accept: at most 23 of [0-9a-zA-Z], unique per process."""
+    stem = re.sub(r"[^0-9a-zA-Z]", "", node or "ferhal")[:12] or "ferhal"
+    return f"{stem}{secrets.token_hex(5)}"
