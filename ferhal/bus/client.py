@@ -42,6 +42,20 @@ _ACK_MEMORY = 256
 _LOG_FIRST, _LOG_EVERY = 10, 1000
 
 
+def _guarded(method: Callable[..., None]) -> Callable[..., None]:
+    """Wrap a paho callback so a bug in it is logged instead of killing paho's network thread."""
+
+    def wrapper(self: Bus, *args: Any) -> None:
+        try:
+            method(self, *args)
+        except Exception:
+            log.exception("internal error in %s; the bus carries on", method.__name__)
+
+    wrapper.__name__ = method.__name__
+    wrapper.__doc__ = method.__doc__
+    return wrapper
+
+
 class BusError(FerhalError, ConnectionError):
     """The broker cannot be reached, refused us, or the bus is already closed."""
 
@@ -178,12 +192,14 @@ class Bus:
         """Wait up to ``timeout`` seconds for the connection to be up; True if it is."""
         return self._connected.wait(timeout)
 
+    @_guarded
     def _on_pre_connect(self, client: mqtt.Client, userdata: Any) -> None:
         # The will is fixed at CONNECT, so each (re)connect gets a fresh offline message.
         if self.node is not None:
             will = self._status_message(0, "")
             client.will_set(status_topic(self.node), will, qos=1, retain=True)
 
+    @_guarded
     def _on_connect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any, props: Any) -> None:
         if reason.is_failure:
             self._connack_error = str(reason)
@@ -204,9 +220,11 @@ class Bus:
             self._publish_status(*status)
         self._connack.set()
 
+    @_guarded
     def _on_connect_fail(self, client: mqtt.Client, userdata: Any) -> None:
         log.debug("connecting to %s failed; retrying with backoff", self.url)
 
+    @_guarded
     def _on_disconnect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any, props: Any) -> None:
         was = self._connected.is_set()
         self._connected.clear()
@@ -366,6 +384,7 @@ class Bus:
             wanted[s.pattern] = max(wanted.get(s.pattern, 0), s.qos)
         return wanted
 
+    @_guarded
     def _on_subscribe(self, client: mqtt.Client, userdata: Any, mid: int, codes: Any, props: Any) -> None:
         with self._ack_cond:
             self._acks[mid] = list(codes)
@@ -385,6 +404,7 @@ class Bus:
 
     # -- receiving -------------------------------------------------------------------------
 
+    @_guarded
     def _on_message(self, client: mqtt.Client, userdata: Any, msg: mqtt.MQTTMessage) -> None:
         topic = msg.topic
         payload = bytes(msg.payload)
