@@ -25,7 +25,7 @@ import paho.mqtt.client as mqtt
 from paho.mqtt.enums import CallbackAPIVersion, MQTTErrorCode
 
 from ferhal.errors import ConfigError
-from ferhal.protocol import ProtocolError
+from ferhal.protocol import ProtocolError, State, StatusMessage, decode, encode, now_us
 from ferhal.protocol.errors import FerhalError
 
 from .queues import Latest, MessageStream
@@ -33,6 +33,17 @@ from .topics import check_node, check_pattern, check_topic, matches, status_topi
 from .url import DEFAULT_URL, BrokerURL, parse_url
 
 log = logging.getLogger("ferhal.bus")
+paho_log = logging.getLogger("ferhal.bus.paho")
+
+
+class _QuietPaho(logging.Filter):
+    """paho logs an ERROR when its loop wakes after a disconnect; ferhal logs connection loss itself."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("Client is not connected")
+
+
+paho_log.addFilter(_QuietPaho())
 
 Handler = Callable[[str, Any], None]
 _SEQ_MODULO = 2**32
@@ -138,7 +149,7 @@ class Bus:
             clean_session=True,
             protocol=mqtt.MQTTv311,
         )
-        self._client.enable_logger(logging.getLogger("ferhal.bus.paho"))
+        self._client.enable_logger(paho_log)
         if url.username is not None:
             self._client.username_pw_set(url.username, url.password)
         if url.tls:
@@ -197,7 +208,7 @@ class Bus:
         # The will is fixed at CONNECT, so each (re)connect gets a fresh offline message.
         if self.node is not None:
             will = self._status_message(0, "")
-            client.will_set(status_topic(self.node), will, qos=1, retain=True)
+            client.will_set(status_topic(self.node), _payload(will), qos=1, retain=True)
 
     @_guarded
     def _on_connect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any, props: Any) -> None:
@@ -260,8 +271,6 @@ class Bus:
         """Publish this node's status (retained, ``ferhal/status/<node>``); re-sent after every reconnect."""
         if self.node is None:
             raise ConfigError("set_status needs a node name: connect(url, node='...')")
-        from ferhal.protocol import State
-
         try:
             state = State(state)
         except ValueError:
@@ -280,8 +289,6 @@ class Bus:
         return self._status
 
     def _status_message(self, state: int, detail: str) -> Any:
-        from ferhal.protocol import State, StatusMessage, now_us
-
         assert self.node is not None
         with self._status_seq_lock:
             seq = next(self._seq) % _SEQ_MODULO
@@ -423,8 +430,6 @@ class Bus:
                 self._call(s, topic, decoded)
 
     def _decode(self, topic: str, payload: bytes) -> Any:
-        from ferhal.protocol import decode
-
         try:
             return decode(payload)
         except ProtocolError as exc:
@@ -546,8 +551,6 @@ def _payload(message: Any) -> bytes:
     """Bytes go as they are; anything else must be a protocol message and is encoded."""
     if isinstance(message, bytes | bytearray | memoryview):
         return bytes(message)
-    from ferhal.protocol import encode
-
     return bytes(encode(message))
 
 
