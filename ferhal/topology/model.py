@@ -233,6 +233,11 @@ def _component_options(kind: str, item: dict[str, Any], label: str) -> dict[str,
 def _typed(v: Any, fspec: dict[str, Any], where: str) -> Any:
     t = fspec["type"]
     ok: bool
+    if t in ("int", "float") and isinstance(v, str):
+        try:  # a ${variable} substituted into a number field
+            v = int(v) if t == "int" else float(v)
+        except ValueError:
+            raise ConfigError(f"{where} = {v!r}: must be a {t}") from None
     if t == "str":
         ok = isinstance(v, str)
     elif t == "int":
@@ -249,7 +254,9 @@ def _typed(v: Any, fspec: dict[str, Any], where: str) -> Any:
     elif t == "topics":
         if isinstance(v, str):
             v = [v]
-        ok = isinstance(v, list) and bool(v) and all(isinstance(x, str) and x for x in v)
+        ok = isinstance(v, list) and (bool(v) or fspec.get("allow_empty", False)) and all(
+            isinstance(x, str) and x for x in v
+        )
     elif t == "table":
         ok = isinstance(v, dict)
     else:  # pragma: no cover - schema.toml is ours
