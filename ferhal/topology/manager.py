@@ -49,6 +49,8 @@ class ExpressionManager:
         self._current: Expression | None = None
         self._seq = 0
         self.stats: Counter[str] = Counter()
+        #: set once this instance is subscribed (to the input, or to the mirrored decisions)
+        self.ready = threading.Event()
 
     @property
     def computes(self) -> bool:
@@ -85,6 +87,7 @@ class ExpressionManager:
         """Serve: compute (publisher) or receive (others) decisions until ``stop`` is set."""
         if self.computes:
             stream = self.bus.messages(self.input)
+            self.ready.set()
             try:
                 while not stop.is_set():
                     item = stream.get(timeout=0.25)
@@ -101,6 +104,7 @@ class ExpressionManager:
                 stream.close()
         else:
             self.mirror.listen("decide")
+            self.ready.set()
             while not stop.is_set():
                 decision = self.decide(timeout=0.25)
                 if decision is not None:

@@ -1,4 +1,4 @@
-"""Real brokers on free loopback ports for the bus tests: mosquitto always, ferhal-broker once it exists."""
+"""Shared fixtures: real brokers on free loopback ports (mosquitto always, ferhal-broker once it exists), helpers."""
 
 from __future__ import annotations
 
