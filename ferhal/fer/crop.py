@@ -1,0 +1,80 @@
+"""Face crops prepared as a model's metadata says: colour, pad/square/grow, resize, scaling, layout."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .detect import Box
+from .images import Image
+from .metadata import ModelInfo
+
+_CONVERT = {("bgr", "grey"): "COLOR_BGR2GRAY", ("rgb", "grey"): "COLOR_RGB2GRAY",
+            ("bgr", "rgb"): "COLOR_BGR2RGB", ("rgb", "bgr"): "COLOR_RGB2BGR",
+            ("grey", "bgr"): "COLOR_GRAY2BGR", ("grey", "rgb"): "COLOR_GRAY2RGB"}
+
+
+def crop_region(box: Box, info: ModelInfo) -> tuple[int, int, int, int]:
+    """(x1, y1, x2, y2) of the crop in image coordinates; may reach ``crop_pad`` pixels outside the image."""
+    x, y, w, h = box
+    if info.crop_square:  # elongate the shorter side, centred
+        if h > w:
+            x -= (h - w) // 2
+            w = h
+        elif w > h:
+            y -= (w - h) // 2
+            h = w
+    g = info.crop_grow
+    return x - g, y - g, x + w + g, y + h + g
+
+
+def _cut(pixels: np.ndarray, region: tuple[int, int, int, int], pad: int, fill: float) -> np.ndarray | None:
+    """The region, clipped to the image padded by ``pad`` and filled with ``fill`` outside the image."""
+    import cv2
+
+    H, W = pixels.shape[:2]
+    x1, y1, x2, y2 = region
+    x1, y1 = max(x1, -pad), max(y1, -pad)
+    x2, y2 = min(x2, W + pad), min(y2, H + pad)
+    if x2 <= x1 or y2 <= y1:
+        return None
+    ix1, iy1, ix2, iy2 = max(x1, 0), max(y1, 0), min(x2, W), min(y2, H)
+    if ix2 <= ix1 or iy2 <= iy1:
+        return None
+    sub = pixels[iy1:iy2, ix1:ix2]
+    border = (iy1 - y1, y2 - iy2, ix1 - x1, x2 - ix2)
+    if any(border):
+        value = fill if pixels.ndim == 2 else (fill,) * pixels.shape[2]
+        sub = cv2.copyMakeBorder(sub, *border, borderType=cv2.BORDER_CONSTANT, value=value)
+    return sub
+
+
+def prepare(image: Image, boxes: list[Box], info: ModelInfo, grey: np.ndarray | None = None
+            ) -> tuple[np.ndarray, list[int]]:
+    """A float32 batch for the model, and the indexes of the boxes that gave a crop."""
+    import cv2
+
+    src, order = (grey, "grey") if info.color == "grey" and grey is not None else (image.pixels, image.order)
+    fill = 0.0
+    if info.crop_pad:  # the fer package pads with the mean of the image's bottom two rows
+        fill = float(src[-2:].mean())
+    w, h = info.input_size
+    c = info.channels
+    batch = np.empty((len(boxes), h, w, c), dtype=np.float32)
+    kept: list[int] = []
+    for i, box in enumerate(boxes):
+        sub = _cut(src, crop_region(box, info), info.crop_pad, fill)
+        if sub is None:
+            continue
+        face = cv2.resize(sub, (w, h))
+        if order != info.color:
+            face = cv2.cvtColor(face, getattr(cv2, _CONVERT[(order, info.color)]))
+        batch[len(kept)] = face.reshape(h, w, c)
+        kept.append(i)
+    batch = batch[: len(kept)]
+    a = info.scaling()
+    batch *= a.a
+    if a.b:
+        batch += a.b
+    if info.layout == "nchw":
+        batch = np.ascontiguousarray(batch.transpose(0, 3, 1, 2))
+    return batch, kept

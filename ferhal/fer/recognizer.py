@@ -1,0 +1,88 @@
+"""The recogniser: image -> faces -> one batched model run -> a FaceResult per face. No bus needed."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ferhal.protocol.categories import Expression
+
+from .crop import prepare
+from .detect import Box, DetectorConfig, FaceDetector
+from .ensemble import category_matrix, decide
+from .images import to_image
+from .model import Model, load_model
+
+
+@dataclass(frozen=True)
+class FaceResult:
+    """One face: its category, confidence, 8 scores (ferhal's order), box (x, y, w, h); votes and affect
+    for ensemble models."""
+
+    category: Expression
+    confidence: float
+    scores: tuple[float, ...]
+    box: Box
+    votes: tuple[int, ...] | None = None
+    valence: float | None = None
+    arousal: float | None = None
+
+
+@dataclass
+class StageTimes:
+    """Seconds spent in each stage of the last call (for status and the benchmark)."""
+
+    decode: float = 0.0
+    detect: float = 0.0
+    infer: float = 0.0
+    faces: int = 0
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+class Recognizer:
+    """Detects faces and classifies their expressions with an ONNX FER model."""
+
+    def __init__(self, model: Model, detector: FaceDetector | None = None) -> None:
+        self.model = model
+        self.detector = detector or FaceDetector()
+        self._matrix = category_matrix(model.info)
+        self.times = StageTimes()
+
+    @classmethod
+    def load(cls, model: str | Path = "default", threads: int = 1, detector: DetectorConfig | None = None
+             ) -> Recognizer:
+        """Open a model (``"default"`` = the shipped mini-Xception) with ``threads`` intra-op threads."""
+        return cls(load_model(model, threads=threads), FaceDetector(detector))
+
+    def __call__(self, image: Any) -> list[FaceResult]:
+        """Faces in ``image`` (BGR array or FrameMessage), largest first; ImageError if it cannot be read."""
+        t0 = time.perf_counter()
+        img = to_image(image)
+        grey = img.grey()
+        t1 = time.perf_counter()
+        boxes = self.detector(grey)
+        t2 = time.perf_counter()
+        results = self.classify(img, boxes, grey)
+        t3 = time.perf_counter()
+        self.times = StageTimes(decode=t1 - t0, detect=t2 - t1, infer=t3 - t2, faces=len(results))
+        return results
+
+    def classify(self, image: Any, boxes: list[Box], grey: Any = None) -> list[FaceResult]:
+        """Classify given face boxes in one batched model run."""
+        img = to_image(image)
+        if not boxes:
+            return []
+        if grey is None and self.model.info.color == "grey":
+            grey = img.grey()
+        batch, kept = prepare(img, boxes, self.model.info, grey)
+        if not kept:
+            return []
+        out = self.model.run(batch)
+        results = []
+        for row, i in enumerate(kept):
+            d = decide(out.scores[row], None if out.affect is None else out.affect[row], self.model.info,
+                       self._matrix)
+            results.append(FaceResult(d.category, d.confidence, d.scores, boxes[i], d.votes, d.valence, d.arousal))
+        return results
