@@ -1,0 +1,177 @@
+"""``ferhal-fer``: run a FER model on the newest frame of a frames topic and publish expressions.
+
+The core, :class:`FerNode.process`, turns one FrameMessage into one ExpressionMessage (or None)
+and never raises on bad input; :func:`main` is the thin bus shell around it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from collections import Counter, deque
+from typing import Any
+
+from ferhal import FerhalError
+from ferhal.protocol import Expression, ExpressionMessage, State, next_seq, now_us
+
+from .recognizer import FaceResult, Recognizer
+from .smoothing import ModeFilter
+
+log = logging.getLogger("ferhal.fer")
+
+TRACKS = ("largest", "center")
+
+
+class FerNode:
+    """Per frame: recognise, pick the tracked face, smooth its category, build the message."""
+
+    def __init__(self, recognizer: Recognizer, source: str = "esr9", smoother: ModeFilter | None = None,
+                 track: str = "largest") -> None:
+        if track not in TRACKS:
+            raise FerhalError(f"track={track!r}: must be one of {', '.join(TRACKS)}")
+        self.recognizer = recognizer
+        self.source = source
+        self.smoother = smoother or ModeFilter()
+        self.track = track
+        self.seq = 0
+        self.frames = 0
+        self.no_face = 0
+        self.errors: Counter[str] = Counter()
+        self._done: deque[float] = deque(maxlen=64)  # monotonic times of processed frames
+        self._latency: deque[float] = deque(maxlen=64)  # seconds from capture stamp to message ready
+
+    def _pick(self, faces: list[FaceResult], width: int, height: int) -> FaceResult:
+        if self.track == "center":
+            cx, cy = width / 2, height / 2
+            return min(faces, key=lambda f: (f.box[0] + f.box[2] / 2 - cx) ** 2 + (f.box[1] + f.box[3] / 2 - cy) ** 2)
+        return faces[0]  # the recogniser returns the largest first
+
+    def process(self, frame_msg: Any) -> ExpressionMessage | None:
+        """One frame in, the smoothed expression of the tracked face out; None (logged, counted) when
+        the frame cannot be read or holds no face."""
+        self.frames += 1
+        try:
+            faces = self.recognizer(frame_msg)
+        except FerhalError as exc:
+            self.errors[type(exc).__name__] += 1
+            log.warning("frame %s from %s dropped: %s", getattr(frame_msg, "seq", "?"),
+                        getattr(frame_msg, "source", "?"), exc)
+            return None
+        self._done.append(time.monotonic())
+        if not faces:
+            self.no_face += 1
+            return None
+        face = self._pick(faces, int(frame_msg.width), int(frame_msg.height))
+        raw = face.category
+        smoothed = self.smoother.update(raw)
+        if face.votes is not None:
+            confidence = face.votes[int(smoothed)] / max(1, sum(face.votes))
+        else:
+            confidence = face.scores[int(smoothed)]
+        msg = ExpressionMessage(
+            source=self.source, seq=self.seq, stamp=int(frame_msg.stamp), category=smoothed,
+            confidence=confidence, votes=face.votes, scores=face.scores, valence=face.valence,
+            arousal=face.arousal, face=tuple(int(v) for v in face.box), frame=int(frame_msg.seq), raw=raw,
+        )
+        self.seq = next_seq(self.seq)
+        self._latency.append(max(0.0, (now_us() - int(frame_msg.stamp)) / 1e6))
+        return msg
+
+    @property
+    def fps(self) -> float:
+        """Frames processed per second over the recent window."""
+        if len(self._done) < 2:
+            return 0.0
+        span = self._done[-1] - self._done[0]
+        return (len(self._done) - 1) / span if span > 0 else 0.0
+
+    @property
+    def latency_ms(self) -> float:
+        """Mean capture-to-message latency over the recent window, milliseconds."""
+        return 1000.0 * sum(self._latency) / len(self._latency) if self._latency else 0.0
+
+    def status_detail(self) -> str:
+        """The status line: model, fps, latency, counts."""
+        errs = sum(self.errors.values())
+        return (f"model {self.recognizer.model.info.name}, {self.fps:.1f} fps, latency {self.latency_ms:.0f} ms, "
+                f"frames {self.frames}, no face {self.no_face}, errors {errs}")[:256]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ferhal-fer argument parser."""
+    p = argparse.ArgumentParser(prog="ferhal-fer", description=__doc__.splitlines()[0])
+    p.add_argument("--broker", default="mqtt://127.0.0.1:1883", help="bus URL (default %(default)s)")
+    p.add_argument("--model", default="default", help="ONNX model file, or 'default' (the shipped mini-Xception)")
+    p.add_argument("--input", default="ferhal/frames/esr9", help="frames topic (default %(default)s)")
+    p.add_argument("--output", "--topic", dest="output", default="ferhal/expressions/esr9",
+                   help="expressions topic (default %(default)s)")
+    p.add_argument("--source", default=None, help="source name in messages (default: last part of --output)")
+    p.add_argument("--node", default="fer", help="node name for ferhal/status/<node> (default %(default)s)")
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime and OpenCV threads (default 1)")
+    p.add_argument("--window", type=int, default=6, help="smoothing window N (default 6)")
+    p.add_argument("--min-count", type=int, default=3, help="smoothing: the mode needs this many (default 3)")
+    p.add_argument("--fallback", default="neutral", help="smoothing fallback category (default neutral)")
+    p.add_argument("--track", choices=TRACKS, default="largest", help="which face to follow (default largest)")
+    p.add_argument("--detect-width", type=int, default=320,
+                   help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)")
+    p.add_argument("--status-interval", type=float, default=2.0, help="seconds between status updates")
+    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("-q", "--quiet", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``ferhal-fer``."""
+    import cv2
+
+    import ferhal
+
+    from .detect import DetectorConfig
+
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    source = args.source or args.output.rstrip("/").rsplit("/", 1)[-1]
+    try:
+        cv2.setNumThreads(args.threads)
+        recognizer = Recognizer.load(args.model, threads=args.threads,
+                                     detector=DetectorConfig(detect_width=args.detect_width))
+        node = FerNode(recognizer, source=source, track=args.track,
+                       smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)))
+        bus = ferhal.connect(args.broker, node=args.node)
+    except (FerhalError, OSError) as exc:
+        print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        latest = bus.latest(args.input)
+        bus.set_status(State.ONLINE, f"model {recognizer.model.info.name}, waiting for {args.input}")
+        log.info("model %s: %s -> %s", recognizer.model.path, args.input, args.output)
+        next_status = time.monotonic() + args.status_interval
+        while not stop.is_set():
+            item = latest.get(timeout=0.5)
+            if item is not None:
+                _topic, frame_msg = item
+                msg = node.process(frame_msg)
+                if msg is not None:
+                    bus.publish(args.output, msg)
+            if time.monotonic() >= next_status:
+                bus.set_status(State.ONLINE, node.status_detail())
+                next_status = time.monotonic() + args.status_interval
+    except Exception as exc:  # the bus itself failed: say so in one line and exit non-zero
+        log.error("stopping: %s", exc)
+        return 1
+    finally:
+        bus.close()
+    log.info("stopped: %s", node.status_detail())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
