@@ -81,14 +81,16 @@ def _read(cap, loop: bool) -> Iterator[np.ndarray]:  # noqa: ANN001 - cv2.VideoC
 
 
 def open_source(spec: str, loop: bool = False) -> Iterator[np.ndarray]:
-    """BGR images from ``spec``: a webcam index (``0``), an image, a folder of images, a video file or a URL."""
+    """BGR images from ``spec``: a webcam index (``0``), an image, a folder of images, a video or a URL."""
     if spec.isdigit():
         return _capture(int(spec), loop)
     path = Path(spec)
     if path.is_dir():
         files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
-            raise ConfigError(f"source {spec!r}: folder holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+            raise ConfigError(
+                f"source {spec!r}: folder holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})"
+            )
         return _images(files, loop)
     if path.suffix.lower() in IMAGE_SUFFIXES:
         if not path.is_file():
@@ -99,8 +101,16 @@ def open_source(spec: str, loop: bool = False) -> Iterator[np.ndarray]:
     return _capture(spec, loop)
 
 
-def make_frame(img: np.ndarray, *, encoding: Encoding, source: str, seq: int, stamp: int,
-               size: tuple[int, int] | None = None, quality: int = 80) -> FrameMessage:
+def make_frame(
+    img: np.ndarray,
+    *,
+    encoding: Encoding,
+    source: str,
+    seq: int,
+    stamp: int,
+    size: tuple[int, int] | None = None,
+    quality: int = 80,
+) -> FrameMessage:
     """Resize (if asked) and encode one BGR image as a FrameMessage."""
     import cv2
 
@@ -110,7 +120,9 @@ def make_frame(img: np.ndarray, *, encoding: Encoding, source: str, seq: int, st
     if encoding == Encoding.BGR8:
         data = np.ascontiguousarray(img).tobytes()
     else:
-        ext, params = (".jpg", [cv2.IMWRITE_JPEG_QUALITY, quality]) if encoding == Encoding.JPEG else (".png", [])
+        ext, params = (
+            (".jpg", [cv2.IMWRITE_JPEG_QUALITY, quality]) if encoding == Encoding.JPEG else (".png", [])
+        )
         ok, buf = cv2.imencode(ext, img, params)
         if not ok:
             raise FerhalError(f"cannot encode a {w}x{h} image as {encoding.name.lower()}")
@@ -143,14 +155,22 @@ class Pacer:
 def build_parser() -> argparse.ArgumentParser:
     """The ferhal-cam argument parser."""
     p = argparse.ArgumentParser(prog="ferhal-cam", description=__doc__.splitlines()[0])
-    p.add_argument("source", nargs="?", default="0",
-                   help="webcam index, video file, rtsp:// URL, image file or folder of images (default 0)")
+    p.add_argument(
+        "source",
+        nargs="?",
+        default="0",
+        help="webcam index, video file, rtsp:// URL, image file or folder of images (default 0)",
+    )
     p.add_argument("--broker", default="mqtt://127.0.0.1:1883", help="bus URL (default %(default)s)")
-    p.add_argument("--camera", default="cam0", help="camera name: topic ferhal/frames/<camera> and source field")
+    p.add_argument(
+        "--camera", default="cam0", help="camera name: topic ferhal/frames/<camera> and source field"
+    )
     p.add_argument("--topic", default=None, help="frames topic (default ferhal/frames/<camera>)")
     p.add_argument("--fps", type=float, default=30.0, help="target frames per second (default 30)")
     p.add_argument("--size", default="320x240", help="WIDTHxHEIGHT or 'native' (default 320x240)")
-    p.add_argument("--encoding", choices=sorted(ENCODINGS), default="jpeg", help="frame encoding (default jpeg)")
+    p.add_argument(
+        "--encoding", choices=sorted(ENCODINGS), default="jpeg", help="frame encoding (default jpeg)"
+    )
     p.add_argument("--quality", type=int, default=80, help="JPEG quality 1..100 (default 80)")
     p.add_argument("--loop", action="store_true", help="start files and folders again at the end")
     p.add_argument("--count", type=int, default=0, help="stop after this many frames (0 = no limit)")
@@ -165,8 +185,10 @@ def main(argv: list[str] | None = None) -> int:
     import ferhal
 
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
     topic = args.topic or f"ferhal/frames/{args.camera}"
     stop = threading.Event()
     try:
@@ -186,8 +208,15 @@ def main(argv: list[str] | None = None) -> int:
         bus.set_status(State.ONLINE, f"{args.source} -> {topic} at {args.fps:g} fps")
         for img in frames:
             stamp = now_us()
-            msg = make_frame(img, encoding=ENCODINGS[args.encoding], source=args.camera, seq=seq, stamp=stamp,
-                             size=size, quality=args.quality)
+            msg = make_frame(
+                img,
+                encoding=ENCODINGS[args.encoding],
+                source=args.camera,
+                seq=seq,
+                stamp=stamp,
+                size=size,
+                quality=args.quality,
+            )
             bus.publish(topic, msg)
             seq, sent = next_seq(seq), sent + 1
             if args.count and sent >= args.count:

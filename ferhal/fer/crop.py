@@ -8,9 +8,14 @@ from .detect import Box
 from .images import Image
 from .metadata import ModelInfo
 
-_CONVERT = {("bgr", "grey"): "COLOR_BGR2GRAY", ("rgb", "grey"): "COLOR_RGB2GRAY",
-            ("bgr", "rgb"): "COLOR_BGR2RGB", ("rgb", "bgr"): "COLOR_RGB2BGR",
-            ("grey", "bgr"): "COLOR_GRAY2BGR", ("grey", "rgb"): "COLOR_GRAY2RGB"}
+_CONVERT = {
+    ("bgr", "grey"): "COLOR_BGR2GRAY",
+    ("rgb", "grey"): "COLOR_RGB2GRAY",
+    ("bgr", "rgb"): "COLOR_BGR2RGB",
+    ("rgb", "bgr"): "COLOR_RGB2BGR",
+    ("grey", "bgr"): "COLOR_GRAY2BGR",
+    ("grey", "rgb"): "COLOR_GRAY2RGB",
+}
 
 
 def crop_region(box: Box, info: ModelInfo) -> tuple[int, int, int, int]:
@@ -48,8 +53,9 @@ def _cut(pixels: np.ndarray, region: tuple[int, int, int, int], pad: int, fill: 
     return sub
 
 
-def prepare(image: Image, boxes: list[Box], info: ModelInfo, grey: np.ndarray | None = None
-            ) -> tuple[np.ndarray, list[int]]:
+def prepare(
+    image: Image, boxes: list[Box], info: ModelInfo, grey: np.ndarray | None = None
+) -> tuple[np.ndarray, list[int]]:
     """A float32 batch for the model, and the indexes of the boxes that gave a crop."""
     import cv2
 

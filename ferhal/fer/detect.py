@@ -26,8 +26,10 @@ class DetectorConfig:
         if self.scale_factor <= 1.0:
             raise ConfigError(f"scale_factor={self.scale_factor}: must be > 1")
         if self.min_neighbors < 0 or self.min_size < 1 or self.detect_width < 0:
-            raise ConfigError(f"min_neighbors={self.min_neighbors}, min_size={self.min_size}, "
-                              f"detect_width={self.detect_width}: must be >= 0, >= 1, >= 0")
+            raise ConfigError(
+                f"min_neighbors={self.min_neighbors}, min_size={self.min_size}, "
+                f"detect_width={self.detect_width}: must be >= 0, >= 1, >= 0"
+            )
 
 
 class FaceDetector:
@@ -42,7 +44,9 @@ class FaceDetector:
         path = self.config.cascade
         if not os.path.isabs(path) and not os.path.exists(path):
             if not hasattr(cv2, "data"):
-                raise ModelError("this OpenCV has no cv2.data.haarcascades (opencv 5.x?); pass a cascade path")
+                raise ModelError(
+                    "this OpenCV has no cv2.data.haarcascades (opencv 5.x?); pass a cascade path"
+                )
             path = os.path.join(cv2.data.haarcascades, path)
         self.cascade = cv2.CascadeClassifier(path)
         if self.cascade.empty():
@@ -61,10 +65,11 @@ class FaceDetector:
             scale = 1.0 / factor
             small = cv2.resize(grey, (w // factor, max(1, h // factor)), interpolation=cv2.INTER_AREA)
         min_side = max(1, round(cfg.min_size * scale))
-        found = self.cascade.detectMultiScale(small, scaleFactor=cfg.scale_factor, minNeighbors=cfg.min_neighbors,
-                                              minSize=(min_side, min_side))
+        found = self.cascade.detectMultiScale(
+            small, scaleFactor=cfg.scale_factor, minNeighbors=cfg.min_neighbors, minSize=(min_side, min_side)
+        )
         boxes: list[Box] = []
-        for x, y, bw, bh in (found if len(found) else []):
+        for x, y, bw, bh in found if len(found) else []:
             x0, y0 = round(x / scale), round(y / scale)
             x1, y1 = min(w, round((x + bw) / scale)), min(h, round((y + bh) / scale))
             boxes.append((x0, y0, x1 - x0, y1 - y0))

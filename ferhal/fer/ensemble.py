@@ -85,5 +85,11 @@ def decide(scores: np.ndarray, affect: np.ndarray | None, info: ModelInfo, matri
     valence = arousal = None
     if affect is not None:
         valence, arousal = mean_affect(affect, info)
-    return Decision(cat, min(max(conf, 0.0), 1.0), tuple(float(min(max(s, 0.0), 1.0)) for s in mean), vote_t,
-                    valence, arousal)
+    return Decision(
+        cat,
+        min(max(conf, 0.0), 1.0),
+        tuple(float(min(max(s, 0.0), 1.0)) for s in mean),
+        vote_t,
+        valence,
+        arousal,
+    )

@@ -24,11 +24,24 @@ BRANCH_FILE = "Net-Branch_{}.pt"
 BN_EPS = 1e-5
 
 # (layer, out channels, in channels, kernel, padding, max-pool 2x2 after it)
-BASE_LAYERS = (("1", 64, 3, 5, 0, False), ("2", 128, 64, 3, 0, True),
-               ("3", 128, 128, 3, 0, False), ("4", 128, 128, 3, 0, True))
-BRANCH_LAYERS = (("1", 128, 128, 3, 0, False), ("2", 256, 128, 3, 0, True),
-                 ("3", 256, 256, 3, 0, False), ("4", 512, 256, 3, 1, False))
-FC_SHAPES = {"fc.weight": (8, 512), "fc.bias": (8,), "fc_dimensional.weight": (2, 8), "fc_dimensional.bias": (2,)}
+BASE_LAYERS = (
+    ("1", 64, 3, 5, 0, False),
+    ("2", 128, 64, 3, 0, True),
+    ("3", 128, 128, 3, 0, False),
+    ("4", 128, 128, 3, 0, True),
+)
+BRANCH_LAYERS = (
+    ("1", 128, 128, 3, 0, False),
+    ("2", 256, 128, 3, 0, True),
+    ("3", 256, 256, 3, 0, False),
+    ("4", 512, 256, 3, 1, False),
+)
+FC_SHAPES = {
+    "fc.weight": (8, 512),
+    "fc.bias": (8,),
+    "fc_dimensional.weight": (2, 8),
+    "fc_dimensional.bias": (2,),
+}
 
 
 def expected_shapes(layers: tuple, with_fc: bool) -> dict[str, tuple[int, ...]]:
@@ -74,16 +87,25 @@ def load_state(path: Path, shapes: dict[str, tuple[int, ...]]) -> dict[str, np.n
 def _stack(g: GraphBuilder, x: str, w: dict[str, np.ndarray], layers: tuple, prefix: str) -> str:
     for n, _cout, _cin, _k, pad, pool in layers:
         x = g.conv(x, w[f"conv{n}.weight"], w[f"conv{n}.bias"], f"{prefix}.conv{n}", pads=(pad,) * 4)
-        x = g.batchnorm(x, w[f"bn{n}.weight"], w[f"bn{n}.bias"], w[f"bn{n}.running_mean"],
-                        w[f"bn{n}.running_var"], BN_EPS, f"{prefix}.bn{n}")
+        x = g.batchnorm(
+            x,
+            w[f"bn{n}.weight"],
+            w[f"bn{n}.bias"],
+            w[f"bn{n}.running_mean"],
+            w[f"bn{n}.running_var"],
+            BN_EPS,
+            f"{prefix}.bn{n}",
+        )
         x = g.op("Relu", [x], f"{prefix}.relu{n}")
         if pool:
             x = g.op("MaxPool", [x], f"{prefix}.pool{n}", kernel_shape=[2, 2], strides=[2, 2])
     return x
 
 
-def build_esr9(base: dict[str, np.ndarray], branches: list[dict[str, np.ndarray]], props: dict[str, str]) -> Any:
-    """The ONNX graph: input (N,3,96,96) BGR in [0,1] -> logits (N,H,8) and affect (N,H,2) [valence, arousal]."""
+def build_esr9(
+    base: dict[str, np.ndarray], branches: list[dict[str, np.ndarray]], props: dict[str, str]
+) -> Any:
+    """The ONNX graph: input (N,3,96,96) BGR in [0,1] -> logits (N,H,8), affect (N,H,2) [valence, arousal]."""
     from onnx import TensorProto, helper
 
     g = GraphBuilder("esr9")
@@ -95,12 +117,22 @@ def build_esr9(base: dict[str, np.ndarray], branches: list[dict[str, np.ndarray]
         p = f"branch{i}"
         x = _stack(g, shared, w, BRANCH_LAYERS, p)
         x = g.op("Flatten", [g.op("GlobalAveragePool", [x], f"{p}.gap")], f"{p}.flatten", axis=1)
-        emo = g.op("Gemm", [x, g.weight(f"{p}.fc.weight", w["fc.weight"]), g.weight(f"{p}.fc.bias", w["fc.bias"])],
-                   f"{p}.fc", transB=1)
-        va = g.op("Gemm", [g.op("Relu", [emo], f"{p}.fc_relu"),
-                           g.weight(f"{p}.fc_dimensional.weight", w["fc_dimensional.weight"]),
-                           g.weight(f"{p}.fc_dimensional.bias", w["fc_dimensional.bias"])], f"{p}.fc_dimensional",
-                  transB=1)
+        emo = g.op(
+            "Gemm",
+            [x, g.weight(f"{p}.fc.weight", w["fc.weight"]), g.weight(f"{p}.fc.bias", w["fc.bias"])],
+            f"{p}.fc",
+            transB=1,
+        )
+        va = g.op(
+            "Gemm",
+            [
+                g.op("Relu", [emo], f"{p}.fc_relu"),
+                g.weight(f"{p}.fc_dimensional.weight", w["fc_dimensional.weight"]),
+                g.weight(f"{p}.fc_dimensional.bias", w["fc_dimensional.bias"]),
+            ],
+            f"{p}.fc_dimensional",
+            transB=1,
+        )
         logits.append(g.op("Unsqueeze", [emo, axes], f"{p}.logits"))
         affect.append(g.op("Unsqueeze", [va, axes], f"{p}.affect"))
     g._used.discard("logits")
@@ -110,9 +142,13 @@ def build_esr9(base: dict[str, np.ndarray], branches: list[dict[str, np.ndarray]
     n = len(branches)
     return g.model(
         [helper.make_tensor_value_info("input", TensorProto.FLOAT, ["N", 3, 96, 96])],
-        [helper.make_tensor_value_info(out_l, TensorProto.FLOAT, ["N", n, 8]),
-         helper.make_tensor_value_info(out_a, TensorProto.FLOAT, ["N", n, 2])],
-        props, doc=f"ESR-{n} (Siqueira et al., AAAI 2020), exported by ferhal-model export-esr9")
+        [
+            helper.make_tensor_value_info(out_l, TensorProto.FLOAT, ["N", n, 8]),
+            helper.make_tensor_value_info(out_a, TensorProto.FLOAT, ["N", n, 2]),
+        ],
+        props,
+        doc=f"ESR-{n} (Siqueira et al., AAAI 2020), exported by ferhal-model export-esr9",
+    )
 
 
 def export_esr9(folder: Path, branches: int = 9, progress: bool = True) -> Any:
@@ -129,7 +165,9 @@ def export_esr9(folder: Path, branches: int = 9, progress: bool = True) -> Any:
     if missing:
         raise ModelError(f"{folder}: missing {', '.join(missing)}")
     states = []
-    for i, f in enumerate(tqdm(files, desc="export esr9", unit="file", file=sys.stderr, disable=not progress)):
+    for i, f in enumerate(
+        tqdm(files, desc="export esr9", unit="file", file=sys.stderr, disable=not progress)
+    ):
         states.append(load_state(f, expected_shapes(BASE_LAYERS if i == 0 else BRANCH_LAYERS, with_fc=i > 0)))
     info = load_descriptor("esr9", scores="logits", affect="affect", heads=branches, name=f"esr{branches}")
     extra = dict(info.extra)

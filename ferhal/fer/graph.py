@@ -44,20 +44,46 @@ class GraphBuilder:
         self.nodes.append(helper.make_node(op_type, inputs, [out], name=out, **attrs))
         return out
 
-    def conv(self, x: str, w: np.ndarray, b: np.ndarray | None, name: str, *, stride: int = 1,
-             pads: tuple[int, int, int, int] = (0, 0, 0, 0), group: int = 1) -> str:
+    def conv(
+        self,
+        x: str,
+        w: np.ndarray,
+        b: np.ndarray | None,
+        name: str,
+        *,
+        stride: int = 1,
+        pads: tuple[int, int, int, int] = (0, 0, 0, 0),
+        group: int = 1,
+    ) -> str:
         """Conv with an OIHW weight; ``pads`` is (top, left, bottom, right) as ONNX wants."""
         ins = [x, self.weight(f"{name}.weight", w)]
         if b is not None:
             ins.append(self.weight(f"{name}.bias", b))
-        return self.op("Conv", ins, name, kernel_shape=list(w.shape[2:]), strides=[stride, stride],
-                       pads=list(pads), group=group)
+        return self.op(
+            "Conv",
+            ins,
+            name,
+            kernel_shape=list(w.shape[2:]),
+            strides=[stride, stride],
+            pads=list(pads),
+            group=group,
+        )
 
-    def batchnorm(self, x: str, gamma: np.ndarray, beta: np.ndarray, mean: np.ndarray, var: np.ndarray,
-                  eps: float, name: str) -> str:
+    def batchnorm(
+        self,
+        x: str,
+        gamma: np.ndarray,
+        beta: np.ndarray,
+        mean: np.ndarray,
+        var: np.ndarray,
+        eps: float,
+        name: str,
+    ) -> str:
         """Inference-mode BatchNormalization."""
-        ins = [x] + [self.weight(f"{name}.{k}", v) for k, v in
-                     (("scale", gamma), ("bias", beta), ("mean", mean), ("var", var))]
+        ins = [x] + [
+            self.weight(f"{name}.{k}", v)
+            for k, v in (("scale", gamma), ("bias", beta), ("mean", mean), ("var", var))
+        ]
         return self.op("BatchNormalization", ins, name, epsilon=float(eps))
 
     def model(self, inputs: list[Any], outputs: list[Any], props: dict[str, str], doc: str = "") -> Any:
@@ -66,8 +92,9 @@ class GraphBuilder:
         from onnx import helper
 
         graph = helper.make_graph(self.nodes, self.name, inputs, outputs, initializer=self.inits)
-        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
-                                  producer_name="ferhal", doc_string=doc)
+        model = helper.make_model(
+            graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="ferhal", doc_string=doc
+        )
         model.ir_version = IR_VERSION
         helper.set_model_props(model, props)
         onnx.checker.check_model(model)

@@ -78,14 +78,18 @@ def from_frame(msg: Any) -> Image:
         if img.ndim == 3 and img.shape[2] == 4:
             img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
         if img.shape[1] != w or img.shape[0] != h:
-            raise ImageError(f"frame data: decodes to {img.shape[1]}x{img.shape[0]} but width x height say {w}x{h}")
+            raise ImageError(
+                f"frame data: decodes to {img.shape[1]}x{img.shape[0]} but width x height say {w}x{h}"
+            )
         return from_array(img)
     if enc not in _CHANNELS:
         raise ImageError(f"frame encoding: {enc} is not one of 0 jpeg, 1 png, 2 bgr8, 3 rgb8, 4 mono8")
     c = _CHANNELS[enc]
     if buf.size != w * h * c:
-        raise ImageError(f"frame data: {buf.size} bytes, but {w}x{h}x{c} = {w * h * c} are required for "
-                         f"encoding {_ORDER[enc]}8")
+        raise ImageError(
+            f"frame data: {buf.size} bytes, but {w}x{h}x{c} = {w * h * c} are required for "
+            f"encoding {_ORDER[enc]}8"
+        )
     pixels = buf.reshape(h, w) if c == 1 else buf.reshape(h, w, c)
     return Image(pixels, _ORDER[enc])
 

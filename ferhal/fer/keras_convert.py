@@ -62,13 +62,18 @@ class _Converter:
 
     @staticmethod
     def _spatial(shape, k, s, pads) -> tuple[int, int]:
-        return (out_size(shape[1], k[0], s[0], pads[0], pads[2]), out_size(shape[2], k[1], s[1], pads[1], pads[3]))
+        return (
+            out_size(shape[1], k[0], s[0], pads[0], pads[2]),
+            out_size(shape[2], k[1], s[1], pads[1], pads[3]),
+        )
 
     def _activate(self, x: str, act: str, rank: int, layer: str) -> str:
         if act in ("linear", None):
             return x
         if act not in _ACTIVATIONS:
-            raise ModelError(f"layer {layer}: activation={act!r} is not supported ({', '.join(_ACTIVATIONS)})")
+            raise ModelError(
+                f"layer {layer}: activation={act!r} is not supported ({', '.join(_ACTIVATIONS)})"
+            )
         if act == "softmax":
             return self.g.op("Softmax", [x], f"{layer}.softmax", axis=1 if rank == 4 else -1)
         return self.g.op(_ACTIVATIONS[act], [x], f"{layer}.{act}")
@@ -79,11 +84,15 @@ class _Converter:
 
         name = cfg["name"]
         if cfg.get("data_format", "channels_last") != "channels_last":
-            raise ModelError(f"layer {name}: data_format={cfg['data_format']!r}: only channels_last is supported")
+            raise ModelError(
+                f"layer {name}: data_format={cfg['data_format']!r}: only channels_last is supported"
+            )
         if cls == "InputLayer":
             shp = cfg.get("batch_input_shape") or cfg.get("batch_shape")
             if not shp or len(shp) != 4 or any(d is None for d in shp[1:]):
-                raise ModelError(f"layer {name}: input shape {shp!r}: need [batch, H, W, C] with fixed H, W, C")
+                raise ModelError(
+                    f"layer {name}: input shape {shp!r}: need [batch, H, W, C] with fixed H, W, C"
+                )
             _, h, w, c = shp
             self.inputs.append(helper.make_tensor_value_info("input", TensorProto.FLOAT, ["N", c, h, w]))
             self.g._used.add("input")
@@ -125,10 +134,17 @@ class _Converter:
             if axis not in (-1, 3) and len(shape) == 3:
                 raise ModelError(f"layer {name}: axis={axis}: only the channel axis is supported")
             c = shape[0]
-            gamma = wts.get("gamma", np.ones(c, np.float32)) if cfg.get("scale", True) else np.ones(c, np.float32)
-            beta = wts.get("beta", np.zeros(c, np.float32)) if cfg.get("center", True) else np.zeros(c, np.float32)
-            y = self.g.batchnorm(x, gamma, beta, wts["moving_mean"], wts["moving_variance"],
-                                 cfg.get("epsilon", 1e-3), name)
+            gamma = (
+                wts.get("gamma", np.ones(c, np.float32)) if cfg.get("scale", True) else np.ones(c, np.float32)
+            )
+            beta = (
+                wts.get("beta", np.zeros(c, np.float32))
+                if cfg.get("center", True)
+                else np.zeros(c, np.float32)
+            )
+            y = self.g.batchnorm(
+                x, gamma, beta, wts["moving_mean"], wts["moving_variance"], cfg.get("epsilon", 1e-3), name
+            )
             out_shape = shape
         elif cls == "Activation":
             y = self._activate(x, cfg["activation"], len(shape) + 1, name)
@@ -216,18 +232,25 @@ def convert_keras(hdf5: str | Path, descriptor: str = "mini_xception", progress:
         layers, output = _layers(config)
         info = load_descriptor(descriptor, scores="scores")
         conv = _Converter(h5, info.name)
-        for cls, cfg, inbound in tqdm(layers, desc=f"convert {path.name}", unit="layer", file=sys.stderr,
-                                      disable=not progress):
+        for cls, cfg, inbound in tqdm(
+            layers, desc=f"convert {path.name}", unit="layer", file=sys.stderr, disable=not progress
+        ):
             conv.layer(cls, cfg, inbound)
         keras_version = h5.attrs.get("keras_version", b"?")
     final = conv.g.op("Identity", [conv.tensors[output]], "scores")
     n_out = conv.shapes[output][0]
     if n_out != len(info.labels):
-        raise ModelError(f"{path}: the model has {n_out} outputs but the descriptor lists {len(info.labels)} labels")
+        raise ModelError(
+            f"{path}: the model has {n_out} outputs but the descriptor lists {len(info.labels)} labels"
+        )
     props = _provenance(info, path, keras_version)
     outputs = [helper.make_tensor_value_info(final, TensorProto.FLOAT, ["N", n_out])]
-    return conv.g.model(conv.inputs, outputs, props.to_props(),
-                        doc=f"{info.name}, converted from {path.name} by ferhal-model convert-keras")
+    return conv.g.model(
+        conv.inputs,
+        outputs,
+        props.to_props(),
+        doc=f"{info.name}, converted from {path.name} by ferhal-model convert-keras",
+    )
 
 
 def _provenance(info: ModelInfo, path: Path, keras_version: Any) -> ModelInfo:
@@ -238,12 +261,17 @@ def _provenance(info: ModelInfo, path: Path, keras_version: Any) -> ModelInfo:
     extra = dict(info.extra)
     actual = sha256_file(path)
     if extra.get("source_sha256") and extra["source_sha256"] != actual:
-        print(f"warning: {path.name} sha256 {actual} differs from the descriptor's {extra['source_sha256']}; "
-              "not claiming the descriptor's source package", file=sys.stderr)
+        print(
+            f"warning: {path.name} sha256 {actual} differs from the descriptor's {extra['source_sha256']}; "
+            "not claiming the descriptor's source package",
+            file=sys.stderr,
+        )
         extra["source_package"] = "unknown"
         extra["source"] = path.name
     extra["source_sha256"] = actual
     extra["source_file"] = path.name
-    extra["keras_version"] = keras_version.decode() if isinstance(keras_version, bytes) else str(keras_version)
+    extra["keras_version"] = (
+        keras_version.decode() if isinstance(keras_version, bytes) else str(keras_version)
+    )
     extra["converter"] = f"ferhal-model convert-keras (ferhal {__version__})"
     return replace(info, extra=extra)

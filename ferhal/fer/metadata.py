@@ -60,7 +60,9 @@ class ModelInfo:
         if self.layout not in LAYOUTS:
             raise ModelError(f"ferhal.layout={self.layout!r}: must be one of {', '.join(LAYOUTS)}")
         if self.scores_kind not in SCORE_KINDS:
-            raise ModelError(f"ferhal.scores_kind={self.scores_kind!r}: must be one of {', '.join(SCORE_KINDS)}")
+            raise ModelError(
+                f"ferhal.scores_kind={self.scores_kind!r}: must be one of {', '.join(SCORE_KINDS)}"
+            )
         if not 1 <= self.heads <= 64:
             raise ModelError(f"ferhal.heads={self.heads}: must be 1..64")
         if not self.scores:
@@ -69,7 +71,9 @@ class ModelInfo:
             raise ModelError("ferhal.affect_labels is empty but ferhal.affect names an output")
         for lab in self.affect_labels:
             if lab not in AFFECT_NAMES:
-                raise ModelError(f"ferhal.affect_labels has {lab!r}: each must be one of {', '.join(AFFECT_NAMES)}")
+                raise ModelError(
+                    f"ferhal.affect_labels has {lab!r}: each must be one of {', '.join(AFFECT_NAMES)}"
+                )
         if self.crop_pad < 0 or self.crop_grow < 0:
             raise ModelError(f"ferhal.crop_pad={self.crop_pad}, crop_grow={self.crop_grow}: must be >= 0")
         self.scaling()  # validate the formulas now, not at the first frame
@@ -91,7 +95,7 @@ class ModelInfo:
     @classmethod
     def from_props(cls, props: dict[str, str], where: str = "model") -> ModelInfo:
         """Read the ``ferhal.*`` metadata; ModelError naming ``where`` and the key if it is missing or bad."""
-        keys = {k[len(PREFIX):]: v for k, v in props.items() if k.startswith(PREFIX)}
+        keys = {k[len(PREFIX) :]: v for k, v in props.items() if k.startswith(PREFIX)}
         if "format" not in keys:
             raise ModelError(
                 f"{where}: no ferhal metadata (metadata_props key 'ferhal.format' is missing); "
@@ -99,7 +103,9 @@ class ModelInfo:
                 "(see the README, section fer)"
             )
         if keys["format"] != FORMAT:
-            raise ModelError(f"{where}: ferhal.format={keys['format']!r}: this ferhal reads format {FORMAT!r}")
+            raise ModelError(
+                f"{where}: ferhal.format={keys['format']!r}: this ferhal reads format {FORMAT!r}"
+            )
 
         def need(key: str) -> str:
             if key not in keys or not keys[key].strip():
@@ -124,11 +130,28 @@ class ModelInfo:
         try:
             w, h = (int(s) for s in size)
         except ValueError:
-            raise ModelError(f"{where}: ferhal.input_size={keys['input_size']!r}: must be WIDTHxHEIGHT") from None
+            raise ModelError(
+                f"{where}: ferhal.input_size={keys['input_size']!r}: must be WIDTHxHEIGHT"
+            ) from None
         known = {
-            "format", "name", "labels", "categories", "input", "input_size", "color", "layout", "scale",
-            "heads", "scores", "scores_kind", "affect", "affect_labels", "arousal", "crop_pad",
-            "crop_square", "crop_grow",
+            "format",
+            "name",
+            "labels",
+            "categories",
+            "input",
+            "input_size",
+            "color",
+            "layout",
+            "scale",
+            "heads",
+            "scores",
+            "scores_kind",
+            "affect",
+            "affect_labels",
+            "arousal",
+            "crop_pad",
+            "crop_square",
+            "crop_grow",
         }
         try:
             return cls(

@@ -49,19 +49,25 @@ class Model:
         ins = {i.name: i for i in self.session.get_inputs()}
         outs = {o.name: o for o in self.session.get_outputs()}
         if self.input_name not in ins:
-            raise ModelError(f"{self.path}: ferhal.input={self.input_name!r} is not an input of the graph "
-                             f"(inputs: {', '.join(ins)})")
+            raise ModelError(
+                f"{self.path}: ferhal.input={self.input_name!r} is not an input of the graph "
+                f"(inputs: {', '.join(ins)})"
+            )
         shape = ins[self.input_name].shape
         w, h = info.input_size
         want = [info.channels, h, w] if info.layout == "nchw" else [h, w, info.channels]
         fixed = [d if isinstance(d, int) else None for d in shape[1:]]
         if len(shape) != 4 or any(f is not None and f != e for f, e in zip(fixed, want, strict=True)):
-            raise ModelError(f"{self.path}: input {self.input_name!r} has shape {shape}, but the metadata "
-                             f"says {info.layout} {want} (ferhal.input_size, ferhal.color, ferhal.layout)")
+            raise ModelError(
+                f"{self.path}: input {self.input_name!r} has shape {shape}, but the metadata "
+                f"says {info.layout} {want} (ferhal.input_size, ferhal.color, ferhal.layout)"
+            )
         for key, name in (("scores", info.scores), ("affect", info.affect)):
             if name and name not in outs:
-                raise ModelError(f"{self.path}: ferhal.{key}={name!r} is not an output of the graph "
-                                 f"(outputs: {', '.join(outs)})")
+                raise ModelError(
+                    f"{self.path}: ferhal.{key}={name!r} is not an output of the graph "
+                    f"(outputs: {', '.join(outs)})"
+                )
 
     def run(self, batch: np.ndarray) -> ModelOutputs:
         """Run prepared inputs (N, ...) in one call; outputs are reshaped to (N, heads, ...)."""
@@ -73,14 +79,18 @@ class Model:
         n, heads, k = batch.shape[0], self.info.heads, len(self.info.labels)
         scores = np.asarray(res[0], dtype=np.float32)
         if scores.size != n * heads * k:
-            raise ModelError(f"{self.path}: output {self.info.scores!r} has shape {scores.shape}, expected "
-                             f"{n}x{heads}x{k} (batch x ferhal.heads x labels)")
+            raise ModelError(
+                f"{self.path}: output {self.info.scores!r} has shape {scores.shape}, expected "
+                f"{n}x{heads}x{k} (batch x ferhal.heads x labels)"
+            )
         affect = None
         if self.info.affect:
             a = np.asarray(res[1], dtype=np.float32)
             if a.size != n * heads * len(self.info.affect_labels):
-                raise ModelError(f"{self.path}: output {self.info.affect!r} has shape {a.shape}, expected "
-                                 f"{n}x{heads}x{len(self.info.affect_labels)}")
+                raise ModelError(
+                    f"{self.path}: output {self.info.affect!r} has shape {a.shape}, expected "
+                    f"{n}x{heads}x{len(self.info.affect_labels)}"
+                )
             affect = a.reshape(n, heads, -1)
         return ModelOutputs(scores.reshape(n, heads, k), affect)
 
@@ -107,8 +117,9 @@ def load_model(name: str | Path = "default", threads: int = 1) -> Model:
     if not path.is_file():
         raise ModelError(f"model {str(name)!r}: no such file {path}")
     try:
-        sess = ort.InferenceSession(str(path), sess_options=session_options(threads),
-                                    providers=["CPUExecutionProvider"])
+        sess = ort.InferenceSession(
+            str(path), sess_options=session_options(threads), providers=["CPUExecutionProvider"]
+        )
     except Exception as exc:
         raise ModelError(f"model {path}: onnxruntime cannot load it: {exc}") from None
     props = dict(sess.get_modelmeta().custom_metadata_map)
@@ -119,9 +130,16 @@ def describe(model: Model) -> str:
     """A human-readable summary of a model: the metadata plus the graph's inputs and outputs."""
     info = model.info
     a = info.scaling()
-    rows = [("model", str(model.path)), ("name", info.name),
-            ("labels", ", ".join(f"{lab}->{cat.name.lower()}"
-                                 for lab, cat in zip(info.labels, info.categories, strict=True)))]
+    rows = [
+        ("model", str(model.path)),
+        ("name", info.name),
+        (
+            "labels",
+            ", ".join(
+                f"{lab}->{cat.name.lower()}" for lab, cat in zip(info.labels, info.categories, strict=True)
+            ),
+        ),
+    ]
     missing = [c.name.lower() for c in _all() if c not in info.categories]
     if missing:
         rows.append(("never says", ", ".join(missing)))
@@ -130,8 +148,12 @@ def describe(model: Model) -> str:
         ("scale", f"{info.scale}  (= {a.a:.8g}*x + {a.b:.8g})"),
         ("heads", str(info.heads)),
         ("scores", f"{info.scores} ({info.scores_kind})"),
-        ("affect", f"{info.affect} ({','.join(info.affect_labels)}), arousal {info.arousal}" if info.affect
-         else "none"),
+        (
+            "affect",
+            f"{info.affect} ({','.join(info.affect_labels)}), arousal {info.arousal}"
+            if info.affect
+            else "none",
+        ),
         ("crop", f"pad {info.crop_pad}, square {'yes' if info.crop_square else 'no'}, grow {info.crop_grow}"),
     ]
     rows += sorted(info.extra.items())

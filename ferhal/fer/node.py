@@ -29,8 +29,13 @@ TRACKS = ("largest", "center")
 class FerNode:
     """Per frame: recognise, pick the tracked face, smooth its category, build the message."""
 
-    def __init__(self, recognizer: Recognizer, source: str = "esr9", smoother: ModeFilter | None = None,
-                 track: str = "largest") -> None:
+    def __init__(
+        self,
+        recognizer: Recognizer,
+        source: str = "esr9",
+        smoother: ModeFilter | None = None,
+        track: str = "largest",
+    ) -> None:
         if track not in TRACKS:
             raise FerhalError(f"track={track!r}: must be one of {', '.join(TRACKS)}")
         self.recognizer = recognizer
@@ -47,7 +52,9 @@ class FerNode:
     def _pick(self, faces: list[FaceResult], width: int, height: int) -> FaceResult:
         if self.track == "center":
             cx, cy = width / 2, height / 2
-            return min(faces, key=lambda f: (f.box[0] + f.box[2] / 2 - cx) ** 2 + (f.box[1] + f.box[3] / 2 - cy) ** 2)
+            return min(
+                faces, key=lambda f: (f.box[0] + f.box[2] / 2 - cx) ** 2 + (f.box[1] + f.box[3] / 2 - cy) ** 2
+            )
         return faces[0]  # the recogniser returns the largest first
 
     def process(self, frame_msg: Any) -> ExpressionMessage | None:
@@ -58,8 +65,12 @@ class FerNode:
             faces = self.recognizer(frame_msg)
         except FerhalError as exc:
             self.errors[type(exc).__name__] += 1
-            log.warning("frame %s from %s dropped: %s", getattr(frame_msg, "seq", "?"),
-                        getattr(frame_msg, "source", "?"), exc)
+            log.warning(
+                "frame %s from %s dropped: %s",
+                getattr(frame_msg, "seq", "?"),
+                getattr(frame_msg, "source", "?"),
+                exc,
+            )
             return None
         self._done.append(time.monotonic())
         if not faces:
@@ -73,9 +84,18 @@ class FerNode:
         else:
             confidence = face.scores[int(smoothed)]
         msg = ExpressionMessage(
-            source=self.source, seq=self.seq, stamp=int(frame_msg.stamp), category=smoothed,
-            confidence=confidence, votes=face.votes, scores=face.scores, valence=face.valence,
-            arousal=face.arousal, face=tuple(int(v) for v in face.box), frame=int(frame_msg.seq), raw=raw,
+            source=self.source,
+            seq=self.seq,
+            stamp=int(frame_msg.stamp),
+            category=smoothed,
+            confidence=confidence,
+            votes=face.votes,
+            scores=face.scores,
+            valence=face.valence,
+            arousal=face.arousal,
+            face=tuple(int(v) for v in face.box),
+            frame=int(frame_msg.seq),
+            raw=raw,
         )
         self.seq = next_seq(self.seq)
         self._latency.append(max(0.0, (now_us() - int(frame_msg.stamp)) / 1e6))
@@ -97,27 +117,42 @@ class FerNode:
     def status_detail(self) -> str:
         """The status line: model, fps, latency, counts."""
         errs = sum(self.errors.values())
-        return (f"model {self.recognizer.model.info.name}, {self.fps:.1f} fps, latency {self.latency_ms:.0f} ms, "
-                f"frames {self.frames}, no face {self.no_face}, errors {errs}")[:256]
+        return (
+            f"model {self.recognizer.model.info.name}, {self.fps:.1f} fps, latency {self.latency_ms:.0f} ms, "
+            f"frames {self.frames}, no face {self.no_face}, errors {errs}"
+        )[:256]
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ferhal-fer argument parser."""
     p = argparse.ArgumentParser(prog="ferhal-fer", description=__doc__.splitlines()[0])
     p.add_argument("--broker", default="mqtt://127.0.0.1:1883", help="bus URL (default %(default)s)")
-    p.add_argument("--model", default="default", help="ONNX model file, or 'default' (the shipped mini-Xception)")
+    p.add_argument(
+        "--model", default="default", help="ONNX model file, or 'default' (the shipped mini-Xception)"
+    )
     p.add_argument("--input", default="ferhal/frames/esr9", help="frames topic (default %(default)s)")
-    p.add_argument("--output", "--topic", dest="output", default="ferhal/expressions/esr9",
-                   help="expressions topic (default %(default)s)")
+    p.add_argument(
+        "--output",
+        "--topic",
+        dest="output",
+        default="ferhal/expressions/esr9",
+        help="expressions topic (default %(default)s)",
+    )
     p.add_argument("--source", default=None, help="source name in messages (default: last part of --output)")
     p.add_argument("--node", default="fer", help="node name for ferhal/status/<node> (default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="onnxruntime and OpenCV threads (default 1)")
     p.add_argument("--window", type=int, default=6, help="smoothing window N (default 6)")
     p.add_argument("--min-count", type=int, default=3, help="smoothing: the mode needs this many (default 3)")
     p.add_argument("--fallback", default="neutral", help="smoothing fallback category (default neutral)")
-    p.add_argument("--track", choices=TRACKS, default="largest", help="which face to follow (default largest)")
-    p.add_argument("--detect-width", type=int, default=320,
-                   help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)")
+    p.add_argument(
+        "--track", choices=TRACKS, default="largest", help="which face to follow (default largest)"
+    )
+    p.add_argument(
+        "--detect-width",
+        type=int,
+        default=320,
+        help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)",
+    )
     p.add_argument("--status-interval", type=float, default=2.0, help="seconds between status updates")
     p.add_argument("-v", "--verbose", action="store_true")
     p.add_argument("-q", "--quiet", action="store_true")
@@ -133,15 +168,22 @@ def main(argv: list[str] | None = None) -> int:
     from .detect import DetectorConfig
 
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
     source = args.source or args.output.rstrip("/").rsplit("/", 1)[-1]
     try:
         cv2.setNumThreads(args.threads)
-        recognizer = Recognizer.load(args.model, threads=args.threads,
-                                     detector=DetectorConfig(detect_width=args.detect_width))
-        node = FerNode(recognizer, source=source, track=args.track,
-                       smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)))
+        recognizer = Recognizer.load(
+            args.model, threads=args.threads, detector=DetectorConfig(detect_width=args.detect_width)
+        )
+        node = FerNode(
+            recognizer,
+            source=source,
+            track=args.track,
+            smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)),
+        )
         bus = ferhal.connect(args.broker, node=args.node)
     except (FerhalError, OSError) as exc:
         print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)

@@ -51,8 +51,9 @@ class Recognizer:
         self.times = StageTimes()
 
     @classmethod
-    def load(cls, model: str | Path = "default", threads: int = 1, detector: DetectorConfig | None = None
-             ) -> Recognizer:
+    def load(
+        cls, model: str | Path = "default", threads: int = 1, detector: DetectorConfig | None = None
+    ) -> Recognizer:
         """Open a model (``"default"`` = the shipped mini-Xception) with ``threads`` intra-op threads."""
         return cls(load_model(model, threads=threads), FaceDetector(detector))
 
@@ -82,7 +83,13 @@ class Recognizer:
         out = self.model.run(batch)
         results = []
         for row, i in enumerate(kept):
-            d = decide(out.scores[row], None if out.affect is None else out.affect[row], self.model.info,
-                       self._matrix)
-            results.append(FaceResult(d.category, d.confidence, d.scores, boxes[i], d.votes, d.valence, d.arousal))
+            d = decide(
+                out.scores[row],
+                None if out.affect is None else out.affect[row],
+                self.model.info,
+                self._matrix,
+            )
+            results.append(
+                FaceResult(d.category, d.confidence, d.scores, boxes[i], d.votes, d.valence, d.arousal)
+            )
         return results

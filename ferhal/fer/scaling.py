@@ -41,7 +41,9 @@ class _Parser:
                 break
             m = _TOKEN.match(text, i)
             if not m:
-                raise self._fail(f"unexpected character {text[i:].strip()[0]!r}; allowed: numbers, x, + - * / ( )")
+                raise self._fail(
+                    f"unexpected character {text[i:].strip()[0]!r}; allowed: numbers, x, + - * / ( )"
+                )
             out.append(m.group(m.lastindex or 0))
             i = m.end()
         return out

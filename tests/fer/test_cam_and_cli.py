@@ -8,12 +8,12 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from ferhal.protocol import Encoding, decode, encode
 
 from ferhal import ConfigError
 from ferhal.fer.cam import make_frame, open_source, parse_size
 from ferhal.fer.images import from_frame
 from ferhal.fer.model_cli import main as model_main
-from ferhal.protocol import Encoding, decode, encode
 
 
 def _img(v: int) -> np.ndarray:
@@ -86,11 +86,19 @@ def test_model_info_bad_file_exits_2(tmp_path, capsys):
 
 def test_convert_keras_command_shows_progress(fer_hdf5, tmp_path):
     out = tmp_path / "m.onnx"
-    proc = subprocess.run([sys.executable, "-m", "ferhal.fer.model_cli", "convert-keras", str(fer_hdf5), "-o",
-                           str(out)], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "ferhal.fer.model_cli", "convert-keras", str(fer_hdf5), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "46/46" in proc.stderr  # the tqdm bar, on stderr
     assert out.stat().st_size > 100_000
-    info = subprocess.run([sys.executable, "-m", "ferhal.fer.model_cli", "info", str(out)],
-                          capture_output=True, text=True, timeout=60)
+    info = subprocess.run(
+        [sys.executable, "-m", "ferhal.fer.model_cli", "info", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert "angry->anger" in info.stdout

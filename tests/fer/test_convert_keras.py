@@ -1,4 +1,4 @@
-"""convert-keras against a plain numpy forward pass of the same hdf5 weights, written here from the Keras semantics."""
+"""convert-keras against a plain numpy forward pass of the same hdf5 weights, written here from Keras semantics."""
 
 from __future__ import annotations
 

@@ -11,15 +11,26 @@ import onnxruntime as ort
 import pytest
 
 from ferhal.errors import ModelError
-from ferhal.fer.esr9_export import (BASE_FILE, BASE_LAYERS, BRANCH_FILE, BRANCH_LAYERS, expected_shapes,
-                                    export_esr9)
+from ferhal.fer.esr9_export import (
+    BASE_FILE,
+    BASE_LAYERS,
+    BRANCH_FILE,
+    BRANCH_LAYERS,
+    expected_shapes,
+    export_esr9,
+)
 from ferhal.fer.metadata import ModelInfo
 
-torch = pytest.importorskip("torch", reason="torch is the optional extra ferhal[torch]; needed to make .pt files")
+torch = pytest.importorskip(
+    "torch", reason="torch is the optional extra ferhal[torch]; needed to make .pt files"
+)
 F = torch.nn.functional
 
-REAL_DIR = Path(os.environ.get("FERHAL_ESR9_DIR", Path(__file__).resolve().parents[2] / ".." / "shared" / "models"
-                               / "esr9"))
+REAL_DIR = Path(
+    os.environ.get(
+        "FERHAL_ESR9_DIR", Path(__file__).resolve().parents[2] / ".." / "shared" / "models" / "esr9"
+    )
+)
 
 
 def _made_up(shapes: dict[str, tuple[int, ...]], gen: torch.Generator) -> dict[str, torch.Tensor]:
@@ -57,8 +68,15 @@ def _write(folder: Path, n_branches: int = 9, base: bool = True) -> tuple[dict, 
 def _block(x, sd, layers):
     for n, _co, _ci, _k, pad, pool in layers:
         x = F.conv2d(x, sd[f"conv{n}.weight"], sd[f"conv{n}.bias"], padding=pad)
-        x = F.batch_norm(x, sd[f"bn{n}.running_mean"], sd[f"bn{n}.running_var"], sd[f"bn{n}.weight"],
-                         sd[f"bn{n}.bias"], training=False, eps=1e-5)
+        x = F.batch_norm(
+            x,
+            sd[f"bn{n}.running_mean"],
+            sd[f"bn{n}.running_var"],
+            sd[f"bn{n}.weight"],
+            sd[f"bn{n}.bias"],
+            training=False,
+            eps=1e-5,
+        )
         x = F.relu(x)
         if pool:
             x = F.max_pool2d(x, 2, 2)
@@ -128,5 +146,7 @@ def test_real_base_file_loads_and_exports(tmp_path):
     onnx.save(export_esr9(tmp_path, progress=False), str(out))
     x = torch.rand((1, 3, 96, 96), generator=torch.Generator().manual_seed(9))
     want_l, _ = torch_forward(base, branches, x)
-    got_l = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(["logits"], {"input": x.numpy()})[0]
+    got_l = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(
+        ["logits"], {"input": x.numpy()}
+    )[0]
     np.testing.assert_allclose(got_l, want_l, atol=1e-4, rtol=1e-4)

@@ -7,11 +7,11 @@ import logging
 import cv2
 import numpy as np
 import pytest
+from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, ProtocolError, decode, encode, now_us
 
 from ferhal import Expression
 from ferhal.fer import Recognizer
 from ferhal.fer.node import FerNode
-from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, ProtocolError, decode, encode, now_us
 
 
 @pytest.fixture(scope="module")
@@ -24,13 +24,23 @@ def jpegs(faces_dir):
     out = {}
     for name in ("astronaut.png", "grace_hopper.jpg"):
         img = cv2.imread(str(faces_dir / name))
-        out[name.split(".")[0]] = (img, cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes())
+        out[name.split(".")[0]] = (
+            img,
+            cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes(),
+        )
     return out
 
 
 def _frame(img, data, seq, encoding=Encoding.JPEG):
-    return FrameMessage(source="cam0", seq=seq, stamp=now_us() - 5000, width=img.shape[1], height=img.shape[0],
-                        encoding=encoding, data=data)
+    return FrameMessage(
+        source="cam0",
+        seq=seq,
+        stamp=now_us() - 5000,
+        width=img.shape[1],
+        height=img.shape[0],
+        encoding=encoding,
+        data=data,
+    )
 
 
 def test_process_smooths_and_carries_frame_identity(recognizer, jpegs):

@@ -6,12 +6,12 @@ import cv2
 import numpy as np
 import onnx
 import pytest
+from ferhal.protocol import Encoding, FrameMessage, now_us
 from onnx import TensorProto, helper
 
 from ferhal import Expression, ModelError
 from ferhal.fer import ImageError, Recognizer, load_model
 from ferhal.fer.images import from_frame, to_image
-from ferhal.protocol import Encoding, FrameMessage, now_us
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +31,7 @@ def letterbox(img: np.ndarray, w: int, h: int) -> np.ndarray:
     small = cv2.resize(img, (round(img.shape[1] * s), round(img.shape[0] * s)), interpolation=cv2.INTER_AREA)
     out = np.zeros((h, w, 3), np.uint8)
     y, x = (h - small.shape[0]) // 2, (w - small.shape[1]) // 2
-    out[y:y + small.shape[0], x:x + small.shape[1]] = small
+    out[y : y + small.shape[0], x : x + small.shape[1]] = small
     return out
 
 
@@ -53,7 +53,9 @@ def test_grace_hopper_is_neutral(rec, faces_dir):
     assert faces[0].confidence > 0.5
 
 
-@pytest.mark.parametrize("encoding", [Encoding.JPEG, Encoding.PNG, Encoding.BGR8, Encoding.RGB8, Encoding.MONO8])
+@pytest.mark.parametrize(
+    "encoding", [Encoding.JPEG, Encoding.PNG, Encoding.BGR8, Encoding.RGB8, Encoding.MONO8]
+)
 def test_frames_in_every_encoding_at_640x480(rec, faces_dir, encoding):
     img = letterbox(_photo(faces_dir, "astronaut.png"), 640, 480)
     if encoding == Encoding.JPEG:
@@ -66,7 +68,9 @@ def test_frames_in_every_encoding_at_640x480(rec, faces_dir, encoding):
         data = cv2.cvtColor(img, cv2.COLOR_BGR2RGB).tobytes()
     else:
         data = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).tobytes()
-    msg = FrameMessage(source="cam0", seq=1, stamp=now_us(), width=640, height=480, encoding=encoding, data=data)
+    msg = FrameMessage(
+        source="cam0", seq=1, stamp=now_us(), width=640, height=480, encoding=encoding, data=data
+    )
     faces = rec(msg)
     assert [f.category for f in faces] == [Expression.HAPPY]
     x, y, w, h = faces[0].box
@@ -124,9 +128,18 @@ def _tiny_model(path, props):
     return path
 
 
-TINY = {"ferhal.format": "1", "ferhal.name": "tiny", "ferhal.labels": "r,g,b",
-        "ferhal.categories": "happy,sad,anger", "ferhal.input_size": "32x32", "ferhal.color": "rgb",
-        "ferhal.layout": "nhwc", "ferhal.scale": "x/255", "ferhal.scores": "s", "ferhal.scores_kind": "logits"}
+TINY = {
+    "ferhal.format": "1",
+    "ferhal.name": "tiny",
+    "ferhal.labels": "r,g,b",
+    "ferhal.categories": "happy,sad,anger",
+    "ferhal.input_size": "32x32",
+    "ferhal.color": "rgb",
+    "ferhal.layout": "nhwc",
+    "ferhal.scale": "x/255",
+    "ferhal.scores": "s",
+    "ferhal.scores_kind": "logits",
+}
 
 
 def test_any_model_with_metadata_runs(tmp_path):
@@ -144,18 +157,23 @@ def test_any_model_with_metadata_runs(tmp_path):
 
 
 def test_model_without_metadata_is_a_model_error(tmp_path):
-    with pytest.raises(ModelError, match=r"no ferhal metadata \(metadata_props key 'ferhal.format' is missing\)"):
+    with pytest.raises(
+        ModelError, match=r"no ferhal metadata \(metadata_props key 'ferhal.format' is missing\)"
+    ):
         load_model(_tiny_model(tmp_path / "bare.onnx", {}))
 
 
-@pytest.mark.parametrize("key,value,match", [
-    ("ferhal.color", "cmyk", "ferhal.color='cmyk': must be one of grey, bgr, rgb"),
-    ("ferhal.categories", "happy,sad", "ferhal.categories has 2 entries but ferhal.labels has 3"),
-    ("ferhal.categories", "happy,sad,bored", "unknown expression 'bored'"),
-    ("ferhal.scale", "x*x/255", "ferhal.scale='x\\*x/255': x\\*x is not affine"),
-    ("ferhal.scores", "nope", "ferhal.scores='nope' is not an output of the graph"),
-    ("ferhal.input_size", "64x64", "has shape .* but the metadata says nhwc \\[64, 64, 3\\]"),
-])
+@pytest.mark.parametrize(
+    "key,value,match",
+    [
+        ("ferhal.color", "cmyk", "ferhal.color='cmyk': must be one of grey, bgr, rgb"),
+        ("ferhal.categories", "happy,sad", "ferhal.categories has 2 entries but ferhal.labels has 3"),
+        ("ferhal.categories", "happy,sad,bored", "unknown expression 'bored'"),
+        ("ferhal.scale", "x*x/255", "ferhal.scale='x\\*x/255': x\\*x is not affine"),
+        ("ferhal.scores", "nope", "ferhal.scores='nope' is not an output of the graph"),
+        ("ferhal.input_size", "64x64", "has shape .* but the metadata says nhwc \\[64, 64, 3\\]"),
+    ],
+)
 def test_bad_metadata_is_a_model_error(tmp_path, key, value, match):
     with pytest.raises(ModelError, match=match):
         load_model(_tiny_model(tmp_path / "m.onnx", {**TINY, key: value}))
