@@ -1,4 +1,4 @@
-"""convert-keras against a plain numpy forward pass of the same hdf5 weights, written here from Keras semantics."""
+"""convert-keras checked against a plain numpy forward pass of the same hdf5 weights (Keras semantics)."""
 
 from __future__ import annotations
 
