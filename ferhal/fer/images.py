@@ -69,14 +69,10 @@ def from_frame(msg: Any) -> Image:
         raise ImageError(f"frame data: empty ({w}x{h}, encoding {enc}); a frame must carry an image")
     buf = np.frombuffer(data, dtype=np.uint8)
     if enc in (JPEG, PNG):
-        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+        img = cv2.imdecode(buf, cv2.IMREAD_ANYCOLOR)  # 8-bit grey or BGR, alpha dropped
         if img is None:
             kind = "jpeg" if enc == JPEG else "png"
             raise ImageError(f"frame data: {len(data)} bytes do not decode as {kind} (corrupt or truncated)")
-        if img.dtype != np.uint8:
-            img = (img >> 8).astype(np.uint8) if img.dtype == np.uint16 else img.astype(np.uint8)
-        if img.ndim == 3 and img.shape[2] == 4:
-            img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
         if img.shape[1] != w or img.shape[0] != h:
             raise ImageError(
                 f"frame data: decodes to {img.shape[1]}x{img.shape[0]} but width x height say {w}x{h}"

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from ferhal import ConfigError, Expression
 from ferhal.fer.descriptor import load_descriptor
 from ferhal.fer.ensemble import category_matrix, decide, plurality, votes
+from ferhal.fer.metadata import ModelInfo
+from ferhal.fer.scaling import parse_affine
 from ferhal.fer.smoothing import ModeFilter
 
 E = Expression
@@ -97,3 +101,16 @@ def test_mode_settings_are_configurable():
 def test_bad_smoothing_settings(kw):
     with pytest.raises(ConfigError):
         ModeFilter(**kw)
+
+
+@given(a=st.floats(0.001, 100), b=st.floats(-100, 100), x=st.floats(0, 255))
+def test_scale_formulas_read_as_affine(a, b, x):
+    f = parse_affine(f"(x*{a!r})+{b!r}")
+    assert f(x) == pytest.approx(a * x + b, rel=1e-9, abs=1e-9)
+    g = parse_affine(f"({b!r}+x/{1 / a!r})*1")
+    assert g(x) == pytest.approx(a * x + b, rel=1e-9, abs=1e-6)
+
+
+def test_metadata_round_trips_through_props():
+    info = load_descriptor("esr9", scores="logits", affect="affect", heads=9)
+    assert ModelInfo.from_props(info.to_props()) == info
