@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         frames = open_source(args.source, loop=args.loop)
         pacer = Pacer(args.fps, stop)
         bus = ferhal.connect(args.broker, node=args.node or f"cam-{args.camera}")
-    except (FerhalError, OSError) as exc:
+    except (FerhalError, OSError, ImportError) as exc:
         print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
         return 1
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -227,6 +227,10 @@ def main(argv: list[str] | None = None) -> int:
         log.error("stopping: %s", exc)
         return 1
     finally:
+        try:  # a clean disconnect does not fire the MQTT will, so say offline ourselves
+            bus.set_status(State.OFFLINE, "stopped")
+        except Exception as exc:  # the bus may already be gone
+            log.debug("offline status not sent: %s", exc)
         bus.close()
     log.info("sent %d frames to %s", sent, topic)
     return 0

@@ -185,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
             smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)),
         )
         bus = ferhal.connect(args.broker, node=args.node)
-    except (FerhalError, OSError) as exc:
+    except (FerhalError, OSError, ImportError) as exc:
         print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
         return 1
     stop = threading.Event()
@@ -210,6 +210,10 @@ def main(argv: list[str] | None = None) -> int:
         log.error("stopping: %s", exc)
         return 1
     finally:
+        try:  # a clean disconnect does not fire the MQTT will, so say offline ourselves
+            bus.set_status(State.OFFLINE, "stopped")
+        except Exception as exc:  # the bus may already be gone
+            log.debug("offline status not sent: %s", exc)
         bus.close()
     log.info("stopped: %s", node.status_detail())
     return 0
