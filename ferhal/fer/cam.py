@@ -227,11 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("stopping: %s", exc)
         return 1
     finally:
-        try:  # a clean disconnect does not fire the MQTT will, so say offline ourselves
-            bus.set_status(State.OFFLINE, "stopped")
-        except Exception as exc:  # the bus may already be gone
-            log.debug("offline status not sent: %s", exc)
-        bus.close()
+        bus.close()  # publishes our offline status (a clean disconnect does not fire the will)
     log.info("sent %d frames to %s", sent, topic)
     return 0
 
