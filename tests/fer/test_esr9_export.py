@@ -150,3 +150,25 @@ def test_real_base_file_loads_and_exports(tmp_path):
         ["logits"], {"input": x.numpy()}
     )[0]
     np.testing.assert_allclose(got_l, want_l, atol=1e-4, rtol=1e-4)
+
+
+def test_recognizer_with_the_exported_ensemble(esr9, faces_dir):
+    """Votes and mean affect from the recogniser equal the HARDWARE.md §4 rules applied to torch's outputs."""
+    import cv2
+
+    from ferhal.fer import Recognizer
+    from ferhal.fer.crop import prepare
+    from ferhal.fer.images import from_array
+
+    path, base, branches = esr9
+    rec = Recognizer.load(path)
+    img = cv2.imread(str(faces_dir / "astronaut.png"))
+    (face,) = rec(img)
+    batch, kept = prepare(from_array(img), [face.box], rec.model.info)
+    logits, affect = torch_forward(base, branches, torch.from_numpy(batch))
+    counts = np.bincount(logits[0].argmax(axis=1), minlength=8)
+    assert face.votes == tuple(int(c) for c in counts) and sum(face.votes) == 9
+    assert int(face.category) == int(np.argmax(counts))
+    assert face.confidence == pytest.approx(counts.max() / 9)
+    assert face.valence == pytest.approx(np.clip(affect[0, :, 0], -1, 1).mean(), abs=1e-4)
+    assert face.arousal == pytest.approx(np.clip((affect[0, :, 1] + 1) / 2, 0, 1).mean(), abs=1e-4)
