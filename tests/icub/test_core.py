@@ -16,6 +16,8 @@ from ferhal.drivers.icub_face_serial import (
     parse_emotions_ini,
 )
 from ferhal.drivers.icub_face_serial.emotions import load_emotions
+from hypothesis import given
+from hypothesis import strategies as st
 
 from ferhal import ConfigError, Expression, FerhalError
 
@@ -210,3 +212,17 @@ def test_emotions_from_toml_file(tmp_path: Path) -> None:
     path.write_text('neu = { L = "02", R = "02", M = "8" , S = "**" }\n')
     with pytest.raises(ConfigError, match="part M"):
         load_emotions(path)
+
+
+@given(st.lists(st.sampled_from(list(Expression)), max_size=30), st.booleans())
+def test_applying_only_the_planned_deltas_always_yields_the_wanted_face(sequence, eyelids) -> None:
+    planner = FacePlanner(default_mapping(), default_emotions(), eyelids=eyelids)
+    board: dict[str, int] = {}
+    for expression in sequence:
+        for command in planner.plan(expression):
+            board[command.part] = command.code
+            planner.mark_shown(command)
+        full = {c.part: c.code for c in planner.commands_for(expression)}
+        assert {p: board[p] for p in full} == full  # the expression's own parts are on the board
+    assert board == planner.wanted
+    assert eyelids or "S" not in board

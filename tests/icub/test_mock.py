@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 from ferhal.firmware_mocks import icub_face_draw as draw
 from ferhal.firmware_mocks.icub_face import CommandParser, IcubFaceMock
+from hypothesis import given
+from hypothesis import strategies as st
 
 from ferhal import Expression
 
@@ -204,3 +206,24 @@ def test_cli_cannot_start_exits_nonzero_with_a_reason(tmp_path: Path) -> None:
     )
     assert proc.returncode == 1
     assert proc.stderr.strip().startswith("ferhal-mock icub-face: cannot start:")
+
+
+_NOT_A_START = bytes(b for b in range(256) if b not in b"LRMS")
+
+
+@given(
+    st.lists(st.tuples(st.sampled_from("LRMS"), st.integers(0, 255), st.binary(max_size=4)), max_size=20),
+    st.integers(1, 7),
+)
+def test_parser_recovers_every_command_between_garbage(items, chunk) -> None:
+    # garbage that cannot start a command is skipped, whatever the chunking
+    stream, want = b"", []
+    for part, code, junk in items:
+        junk = bytes(_NOT_A_START[b % len(_NOT_A_START)] for b in junk)
+        stream += junk + f"{part}{code:02X}".encode()
+        want.append((part, code))
+    parser = CommandParser()
+    got = []
+    for i in range(0, len(stream), chunk):
+        got += parser.feed(stream[i:i + chunk])[0]
+    assert got == want
