@@ -1,0 +1,361 @@
+"""``ferhal demo``: the whole scenario on one machine, with no hardware.
+
+It starts the broker, a camera over the bundled public-domain face photographs (or ``--source``),
+the FER runner, the mirrored manager on the nodes PC:A, PC:ICUB and PC:PEPPER, the iCub driver on
+a face-board mock (a real pty) and the Pepper driver on a NAOqi mock (real libqi on loopback),
+exactly as ``ferhal run`` would on separate machines. It shows a live table, writes the mocks'
+pictures, and ends with a summary (also written to ``OUT/summary.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import socket
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+from ferhal.errors import FerhalError
+from ferhal.protocol import Expression, ExpressionMessage, StatusMessage, now_us
+
+log = logging.getLogger("ferhal.demo")
+
+NODES = ("pc-a", "s-1", "pc-icub", "pc-pepper", "pc-webcam")
+ROBOTS = ("icub", "pepper")
+PHOTOS = ("astronaut.png", "grace_hopper.jpg")
+
+
+def free_port() -> int:
+    """A TCP port free on loopback a moment ago."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+# --------------------------------------------------------------------------- the scenes
+
+def prepare_scenes(folder: Path, fps: float, hold: float) -> list[str]:
+    """Frames for the camera: each bundled photo framed 4:3 around its face, held ``hold`` seconds.
+
+    The face is found with the FER runner's own detector, and the photo is cut to 2.5 face widths,
+    so the face stays large enough at the model's 320×240 input. Returns the photos' names.
+    """
+    import cv2
+    import numpy as np
+
+    from ferhal.fer import Recognizer
+
+    folder.mkdir(parents=True, exist_ok=True)
+    recognizer = Recognizer.load("default")
+    faces_dir = files("ferhal") / "data" / "faces"
+    per_photo = max(1, round(fps * hold))
+    n = 0
+    for name in PHOTOS:
+        img = cv2.imdecode(np.frombuffer((faces_dir / name).read_bytes(), np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise FerhalError(f"bundled photo {name} does not decode")
+        found = recognizer(img)
+        if found:
+            x, y, w, h = found[0].box
+        else:  # no face found: use the whole photo
+            x, y, w, h = 0, 0, img.shape[1] // 2, img.shape[0] // 2
+        cw = int(w * 2.5)
+        ch = cw * 3 // 4
+        cx, cy = x + w // 2, y + h // 2
+        padded = cv2.copyMakeBorder(img, ch, ch, cw, cw, cv2.BORDER_REPLICATE)
+        crop = padded[cy - ch // 2 + ch : cy + ch // 2 + ch, cx - cw // 2 + cw : cx + cw // 2 + cw]
+        scene = cv2.resize(crop, (640, 480), interpolation=cv2.INTER_AREA)
+        ok, buf = cv2.imencode(".png", scene)
+        if not ok:
+            raise FerhalError(f"cannot write the scene of {name}")
+        first = folder / f"{n:04d}.png"
+        first.write_bytes(buf.tobytes())
+        n += 1
+        for _ in range(per_photo - 1):
+            os.symlink(first.name, folder / f"{n:04d}.png")
+            n += 1
+    return list(PHOTOS)
+
+
+# --------------------------------------------------------------------------- what the robots show
+
+def icub_faces() -> dict[tuple[int, int, int], Expression]:
+    """The eyebrow and mouth codes of each category under the default mapping, for reading the mock."""
+    from ferhal.drivers.icub_face_serial import default_emotions, default_mapping, face_codes
+
+    mapping, emotions = default_mapping(), default_emotions()
+    out = {}
+    for e in Expression:
+        c = face_codes(e, mapping, emotions)
+        out.setdefault((c.get("L", -1), c.get("R", -1), c.get("M", -1)), e)
+    return out
+
+
+def pepper_colours() -> dict[int, Expression]:
+    """The eye colour of each category under the default palette."""
+    from ferhal.drivers.pepper_leds.palette import Palette
+
+    pal = Palette.default()
+    return {pal[e]: e for e in Expression}
+
+
+@dataclass
+class RobotView:
+    """What the demo knows of one robot: the decisions sent to it and what its device shows."""
+
+    name: str
+    shown: Expression | None = None
+    history: list[Expression] = field(default_factory=list)
+    decisions: int = 0
+    last_decision: ExpressionMessage | None = None
+    latencies_ms: list[float] = field(default_factory=list)  # capture -> the device showing it
+
+    def device_shows(self, e: Expression | None, when_us: int) -> None:
+        if e is None or e == self.shown:
+            return
+        self.shown = e
+        if not self.history or self.history[-1] != e:
+            self.history.append(e)
+        d = self.last_decision
+        if d is not None and d.category == e:
+            self.latencies_ms.append((when_us - d.stamp) / 1000)
+
+
+class Monitor:
+    """Watches the bus and the mock devices, keeps the figures for the table and the summary."""
+
+    def __init__(self, bus: Any, icub_mock: Any, pepper_mock: Any, out: Path) -> None:
+        self.bus = bus
+        self.icub = icub_mock
+        self.pepper = pepper_mock
+        self.out = out
+        self.views = {r: RobotView(r) for r in ROBOTS}
+        self.status: dict[str, str] = {}
+        self.model_msgs = 0
+        self.raw_seen: Counter[str] = Counter()
+        self._faces = icub_faces()
+        self._colours = pepper_colours()
+        self._lock = threading.Lock()
+        self.snapshots: list[str] = []
+        bus.subscribe("ferhal/expressions/+", self._on_expression)
+        bus.subscribe("ferhal/status/#", self._on_status)
+
+    def _on_expression(self, topic: str, msg: Any) -> None:
+        if not isinstance(msg, ExpressionMessage):
+            return
+        name = topic.rsplit("/", 1)[-1]
+        with self._lock:
+            if name in self.views:
+                v = self.views[name]
+                v.decisions += 1
+                v.last_decision = msg
+            else:
+                self.model_msgs += 1
+                self.raw_seen[(msg.raw or msg.category).name.lower()] += 1
+
+    def _on_status(self, topic: str, msg: Any) -> None:
+        if isinstance(msg, StatusMessage):
+            node = topic.split("/", 2)[-1]
+            with self._lock:
+                self.status[node] = f"{msg.state.name.lower()}{': ' + msg.detail if msg.detail else ''}"
+
+    def poll(self) -> None:
+        """Read what the devices show now; snapshot each newly shown expression's picture."""
+        now = now_us()
+        st = self.icub.state
+        icub_e = self._faces.get((st.left, st.right, st.mouth))
+        try:
+            pepper_e = self._colours.get(self.pepper.colour("FaceLeds"))
+        except Exception:  # the mock refuses an unknown group only if its layout changed
+            pepper_e = None
+        with self._lock:
+            for name, e in (("icub", icub_e), ("pepper", pepper_e)):
+                v = self.views[name]
+                before = v.shown
+                v.device_shows(e, now)
+                if e is not None and e != before:
+                    self._snapshot(name, e)
+
+    def _snapshot(self, robot: str, e: Expression) -> None:
+        path = self.out / f"{robot}-{e.name.lower()}.png"
+        try:
+            if robot == "icub":
+                self.icub.write_png(path)
+            else:
+                self.pepper.save_png(path)
+            if str(path) not in self.snapshots:
+                self.snapshots.append(str(path))
+        except Exception as exc:  # a picture is a nicety; the demo goes on
+            log.debug("no snapshot %s: %s", path, exc)
+
+    def table(self, elapsed: float) -> str:
+        """The live table, as text."""
+        with self._lock:
+            lines = [f"ferhal demo  {elapsed:5.1f} s", "",
+                     f"{'robot':<8} {'device shows':<14} {'decisions':>9} {'latency p50':>12}  history"]
+            for v in self.views.values():
+                p50 = f"{statistics.median(v.latencies_ms):.0f} ms" if v.latencies_ms else "-"
+                hist = " → ".join(e.label for e in v.history[-6:])
+                shown = v.shown.label if v.shown else "-"
+                lines.append(f"{v.name:<8} {shown:<14} {v.decisions:>9} {p50:>12}  {hist}")
+            lines += ["", f"model: {self.model_msgs} expressions; "
+                      f"{self.status.get('s-1-fer1', 'starting')}"]
+        return "\n".join(lines)
+
+    def summary(self, seconds: float) -> dict[str, Any]:
+        """The figures at the end, as plain data."""
+        with self._lock:
+            robots = {}
+            for v in self.views.values():
+                lat = sorted(v.latencies_ms)
+                robots[v.name] = {
+                    "shown": [e.name.lower() for e in v.history],
+                    "decisions": v.decisions,
+                    "latency_ms": {
+                        "p50": round(statistics.median(lat), 1) if lat else None,
+                        "max": round(lat[-1], 1) if lat else None,
+                        "n": len(lat),
+                    },
+                }
+            return {"seconds": round(seconds, 1), "robots": robots, "model_expressions": self.model_msgs,
+                    "model_raw": dict(self.raw_seen), "status": dict(self.status), "pictures": self.snapshots}
+
+
+# --------------------------------------------------------------------------- running it
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``ferhal demo`` argument parser."""
+    p = argparse.ArgumentParser(prog="ferhal demo", description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=20.0, help="how long to run (default 20)")
+    p.add_argument("--out", default="ferhal-demo",
+                   help="where the pictures and summary.json go (default ./ferhal-demo)")
+    p.add_argument("--source", default=None,
+                   help="camera source: default the bundled photographs; 0 for a webcam, or a file, folder, URL")
+    p.add_argument("--fps", type=float, default=10.0, help="camera frames per second (default 10)")
+    p.add_argument("--hold", type=float, default=3.0, help="seconds each bundled photo is shown (default 3)")
+    p.add_argument("--no-table", action="store_true", help="print a line per second instead of a live table")
+    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only the summary")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    """Entry from ``ferhal``: argv[0] is ``demo``."""
+    args = build_parser().parse_args(argv[1:])
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if args.seconds <= 0 or args.fps <= 0 or args.hold <= 0:
+        print("ferhal demo: --seconds, --fps and --hold must be positive", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"ferhal demo: cannot create --out {out}: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with tempfile.TemporaryDirectory(prefix="ferhal-demo-") as tmp:
+        try:
+            return _run(args, out, Path(tmp), stop)
+        except FerhalError as exc:
+            print(f"ferhal demo: {exc}", file=sys.stderr)
+            return 1
+
+
+def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event) -> int:
+    import ferhal
+    from ferhal.firmware_mocks.icub_face import IcubFaceMock
+    from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
+    from ferhal.topology.model import parse_topology
+    from ferhal.topology.runner import NodeRunner
+
+    say = (lambda *a: None) if args.quiet else print
+    if args.source is None:
+        say("preparing the camera's scenes from the bundled photographs (public domain: NASA, US Navy)...")
+        prepare_scenes(work / "scenes", args.fps, args.hold)
+        source = str(work / "scenes")
+    else:
+        source = args.source
+    tty = work / "ttyICUB"
+    icub_mock = IcubFaceMock(link=tty, on_change=lambda m: m.write_png(out / "icub-face.png")).start()
+    pepper_mock = NaoqiLedsMock(port=free_port(), png_dir=out)
+    pepper_mock.start()
+    broker_port = free_port()
+    text = (files("ferhal") / "data" / "demo.toml").read_text(encoding="utf-8")
+    topo = parse_topology(text, "demo.toml", {
+        "broker_port": str(broker_port), "source": source, "fps": f"{args.fps:g}", "tty": str(tty),
+        "pepper_url": pepper_mock.url,
+    })
+    runners: list[NodeRunner] = []
+    bus = None
+    started = time.monotonic()
+    try:
+        for node in NODES:  # pc-a first: it runs the broker
+            r = NodeRunner(topo, node, quiet=not args.verbose)
+            runners.append(r)
+            r.start()
+            if node == "pc-a":
+                bus = ferhal.connect(topo.broker, node="demo")
+                monitor = Monitor(bus, icub_mock, pepper_mock, out)
+        say(f"broker {topo.broker}; iCub face board on {icub_mock.path}; Pepper NAOqi at {pepper_mock.url}")
+        live = sys.stdout.isatty() and not args.no_table and not args.quiet
+        shown_lines = 0
+        last_line = 0.0
+        end = time.monotonic() + args.seconds
+        while not stop.is_set() and time.monotonic() < end:
+            for r in runners:
+                r.poll()
+            monitor.poll()
+            elapsed = time.monotonic() - started
+            if live:
+                table = monitor.table(elapsed)
+                sys.stdout.write(("\x1b[F\x1b[2K" * shown_lines) + table + "\n")
+                sys.stdout.flush()
+                shown_lines = table.count("\n") + 1
+            elif not args.quiet and elapsed - last_line >= 1.0:
+                last_line = elapsed
+                v = monitor.views
+                say(f"{elapsed:5.1f} s  icub: {v['icub'].shown.label if v['icub'].shown else '-':<9} "
+                    f"pepper: {v['pepper'].shown.label if v['pepper'].shown else '-':<9} "
+                    f"model: {monitor.model_msgs} expressions")
+            stop.wait(0.1)
+        monitor.poll()
+        elapsed = time.monotonic() - started
+    finally:
+        for r in reversed(runners):
+            r.stop()
+        if bus is not None:
+            bus.close()
+        pepper_mock.save_png(out / "pepper.png")
+        pepper_mock.stop()
+        icub_mock.close()
+    summary = monitor.summary(elapsed)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    print(_summary_text(summary, out))
+    return 0
+
+
+def _summary_text(s: dict[str, Any], out: Path) -> str:
+    lines = [f"summary after {s['seconds']} s (also in {out / 'summary.json'}):"]
+    for name, r in s["robots"].items():
+        lat = r["latency_ms"]
+        lat_txt = (f"capture→device p50 {lat['p50']} ms over {lat['n']} change(s)" if lat["n"]
+                   else "no latency measured")
+        shown = " → ".join(r["shown"]) or "nothing"
+        lines.append(f"  {name:<7} showed {shown}; {r['decisions']} decision(s); {lat_txt}")
+    lines.append(f"  model   {s['model_expressions']} expression message(s); per-frame: {s['model_raw']}")
+    lines.append(f"  pictures in {out}: " + ", ".join(Path(p).name for p in s["pictures"]))
+    return "\n".join(lines)
