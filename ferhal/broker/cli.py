@@ -1,0 +1,118 @@
+"""ferhal-broker: run the MQTT broker daemon, or `ferhal-broker passwd FILE USER` to add a user."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import getpass
+import logging
+import signal
+import ssl
+import sys
+
+from ferhal.errors import ConfigError, FerhalError
+
+log = logging.getLogger("ferhal.broker")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="ferhal-broker",
+        description="An MQTT 3.1.1 broker (loopback by default). "
+        "`ferhal-broker passwd FILE USER` adds or replaces a user in a password file.",
+    )
+    p.add_argument("--host", help="address to listen on (default 127.0.0.1; 0.0.0.0 for every interface)")
+    p.add_argument("--port", type=int, help="plain MQTT port (default 1883; 0 picks a free one)")
+    p.add_argument("--config", metavar="FILE", help="TOML config file (see README, broker)")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (debug)")
+    p.add_argument("-q", "--quiet", action="count", default=0, help="less logging")
+    return p
+
+
+def _passwd(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="ferhal-broker passwd",
+        description="Add or replace USER in the password FILE (scrypt, salted). "
+        "The password is read from stdin when it is not a terminal, else prompted.",
+    )
+    p.add_argument("file")
+    p.add_argument("user")
+    args = p.parse_args(argv)
+    from ferhal.broker.auth import set_password
+
+    if sys.stdin.isatty():
+        pw = getpass.getpass(f"password for {args.user}: ")
+        if getpass.getpass("again: ") != pw:
+            print("ferhal-broker passwd: passwords differ", file=sys.stderr)
+            return 2
+    else:
+        pw = sys.stdin.readline().rstrip("\r\n")
+    try:
+        set_password(args.file, args.user, pw)
+    except FerhalError as exc:
+        print(f"ferhal-broker passwd: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+async def _serve(broker: object) -> None:
+    from ferhal.broker.server import Broker
+
+    assert isinstance(broker, Broker)
+    await broker.start()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    await stop.wait()
+    log.info("stopping")
+    await broker.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ferhal-broker console script."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["passwd"]:
+        return _passwd(argv[1:])
+    args = _parser().parse_args(argv)
+    level = logging.INFO - 10 * args.verbose + 10 * args.quiet
+    logging.basicConfig(
+        level=max(logging.DEBUG, min(level, logging.CRITICAL)),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    from ferhal.broker.config import BrokerConfig, load_config
+    from ferhal.broker.server import Broker
+
+    try:
+        cfg = load_config(args.config) if args.config else BrokerConfig()
+        if args.host is not None:
+            cfg.host = args.host
+        if args.port is not None:
+            cfg.port = args.port
+        broker = Broker(cfg.validate())
+    except ConfigError as exc:
+        print(f"ferhal-broker: {exc}", file=sys.stderr)
+        return 2
+    try:
+        import uvloop
+
+        uvloop.install()
+    except ImportError:
+        pass
+    try:
+        asyncio.run(_serve(broker))
+    except ssl.SSLError as exc:
+        print(f"ferhal-broker: TLS certificate/key not usable: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(
+            f"ferhal-broker: cannot listen on {cfg.host}:{cfg.port}: {exc.strerror or exc}", file=sys.stderr
+        )
+        return 1
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

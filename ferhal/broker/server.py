@@ -1,0 +1,602 @@
+"""The MQTT 3.1.1 broker on asyncio: one Connection protocol per client, one Broker holding the state."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import ssl
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+
+from ferhal.broker import codec
+from ferhal.broker.auth import Acl, Authenticator, load_password_file
+from ferhal.broker.codec import ConnackCode, MalformedPacket, parse_fixed_header
+from ferhal.broker.config import BrokerConfig
+from ferhal.broker.sessions import Delivery, Inflight, Message, RetainedStore, Session, SubscriptionIndex
+from ferhal.broker.topics import filter_error
+
+log = logging.getLogger("ferhal.broker")
+
+VERSION = "ferhal-broker 0.1.0"
+_PUBACK = 0x40
+_PUBREC = 0x50
+_PUBREL = 0x62
+_PUBCOMP = 0x70
+_PINGRESP = b"\xd0\x00"
+
+
+@dataclass
+class Stats:
+    """Counters published under $SYS/broker/... and kept for tests."""
+
+    connects_total: int = 0
+    messages_received: int = 0
+    messages_sent: int = 0
+    bytes_received: int = 0
+    bytes_sent: int = 0
+    messages_dropped: int = 0
+    publish_denied: int = 0
+    subscribe_denied: int = 0
+    packets_malformed: int = 0
+    connections_refused: int = 0
+    auth_failures: int = 0
+
+
+def _ack(first: int, pid: int) -> bytes:
+    return struct.pack("!BBH", first, 2, pid)
+
+
+class Connection(asyncio.Protocol):
+    """One client connection: parses its bytes, applies the spec, writes coalesced output."""
+
+    def __init__(self, broker: Broker) -> None:
+        self.broker = broker
+        self.loop = broker.loop
+        self.transport: asyncio.Transport | None = None
+        self.peer = "?"
+        self.buf = bytearray()
+        self.session: Session | None = None
+        self.client_id: str | None = None
+        self.username: str | None = None
+        self.will: Message | None = None
+        self.keep_alive = 0.0
+        self.last_rx = 0.0
+        self.connected = False  # CONNECT accepted
+        self.closing = False
+        self.busy = False  # CONNECT being authenticated: do not parse further packets yet
+        self.writable = True
+        self.refuse = False
+        self._out: list[bytes] = []
+        self._flush_scheduled = False
+        self._timer: asyncio.TimerHandle | None = None
+
+    # -- asyncio.Protocol ------------------------------------------------------------------------
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]  # uvloop's transports are not subclasses
+        peer = transport.get_extra_info("peername")
+        self.peer = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
+        transport.set_write_buffer_limits(high=256 * 1024, low=64 * 1024)
+        b = self.broker
+        n = len(b.connections)
+        b.connections.add(self)
+        if n >= b.config.max_connections + 64:
+            b.stats.connections_refused += 1
+            log.warning("%s: refused, %d connections open (limit %d)", self.peer, n, b.config.max_connections)
+            transport.abort()
+            return
+        if n >= b.config.max_connections:
+            self.refuse = True  # answered with CONNACK 0x03 when its CONNECT arrives
+        self.last_rx = self.loop.time()
+        self._timer = self.loop.call_later(b.config.connect_timeout, self._connect_timeout)
+
+    def data_received(self, data: bytes) -> None:
+        self.broker.stats.bytes_received += len(data)
+        self.last_rx = self.loop.time()
+        self.buf += data
+        if not self.busy:
+            self._process()
+
+    def eof_received(self) -> bool | None:
+        return False  # close our side too
+
+    def pause_writing(self) -> None:
+        self.writable = False
+
+    def resume_writing(self) -> None:
+        self.writable = True
+        self.pump()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        b = self.broker
+        b.connections.discard(self)
+        if self._timer:
+            self._timer.cancel()
+            self._timer = None
+        self.closing = True
+        if self.will is not None:
+            will, self.will = self.will, None
+            log.debug("%s: publishing will on %s", self.client_id, will.topic)
+            b.publish_will(will, self.username, self.client_id or "")
+        s = self.session
+        self.session = None
+        if s is not None and s.connection is self:
+            s.connection = None
+            if s.clean:
+                b.discard_session(s)
+        if self.connected:
+            log.debug("%s (%s) disconnected%s", self.client_id, self.peer, f": {exc}" if exc else "")
+
+    # -- output ----------------------------------------------------------------------------------
+
+    def send(self, data: bytes) -> None:
+        """Queue bytes for the socket; written together once this loop iteration ends."""
+        self._out.append(data)
+        if not self._flush_scheduled:
+            self._flush_scheduled = True
+            self.loop.call_soon(self._flush)
+
+    def _flush(self) -> None:
+        self._flush_scheduled = False
+        out = self._out
+        if not out or self.transport is None or self.transport.is_closing():
+            out.clear()
+            return
+        data = out[0] if len(out) == 1 else b"".join(out)
+        out.clear()
+        self.broker.stats.bytes_sent += len(data)
+        self.transport.write(data)
+
+    def close(self, reason: str, *, will: bool = True) -> None:
+        """Flush what is queued and close; the will is published unless ``will`` is False."""
+        if self.closing:
+            return
+        self.closing = True
+        if not will:
+            self.will = None
+        log.debug("%s (%s): closing: %s", self.client_id or "-", self.peer, reason)
+        self._flush()
+        if self.transport is not None:
+            self.transport.close()
+
+    # -- delivery --------------------------------------------------------------------------------
+
+    def deliver(self, d: Delivery) -> None:
+        """Send now when nothing waits before it, else queue (bounded; oldest QoS 0 dropped first)."""
+        s = self.session
+        if s is None:
+            return
+        if self.writable and not s.queue and (d.qos == 0 or len(s.inflight) < s.max_inflight):
+            self._send_delivery(s, d)
+        else:
+            self.broker.stats.messages_dropped += s.enqueue(d)
+
+    def _send_delivery(self, s: Session, d: Delivery) -> None:
+        pid = None
+        if d.qos:
+            pid = s.next_packet_id()
+            s.inflight[pid] = Inflight(d, "publish")
+        self.broker.stats.messages_sent += 1
+        self.send(s.publish_packet(d, pid))
+
+    def pump(self) -> None:
+        """Move queued deliveries to the socket while it accepts them and the in-flight window allows."""
+        s = self.session
+        if s is None or self.closing or not self.connected:
+            return
+        q = s.queue
+        while q and self.writable:
+            if q[0].qos and len(s.inflight) >= s.max_inflight:
+                break
+            self._send_delivery(s, s.popleft())
+            if len(self._out) >= 256:
+                self._flush()
+
+    # -- input -----------------------------------------------------------------------------------
+
+    def _process(self) -> None:
+        buf = self.buf
+        pos = 0
+        limit = self.broker.config.max_packet_size
+        try:
+            while not self.closing and not self.busy:
+                hdr = parse_fixed_header(buf, pos)
+                if hdr is None:
+                    break
+                first, length, hlen = hdr
+                if hlen + length > limit:
+                    raise MalformedPacket(f"packet size: {hlen + length} bytes is over the limit {limit}")
+                end = pos + hlen + length
+                if end > len(buf):
+                    break
+                body = bytes(buf[pos + hlen : end])
+                pos = end
+                if first & 0xF0 == 0x30 and self.connected:
+                    self._on_publish(first, body)
+                else:
+                    self._dispatch(codec.decode_body(first, body))
+        except MalformedPacket as exc:
+            self.broker.stats.malformed += 1
+            log.warning("%s (%s): protocol violation, closing: %s", self.client_id or "-", self.peer, exc)
+            self.close(str(exc))
+        finally:
+            del buf[:pos]
+        if self.connected and not self.closing:
+            self.pump()
+
+    def _dispatch(self, p: codec.Packet) -> None:
+        if not self.connected:
+            if not isinstance(p, codec.Connect):
+                raise MalformedPacket(
+                    f"first packet: {type(p).__name__.upper()}, must be CONNECT (spec MQTT-3.1.0-1)"
+                )
+            self._on_connect(p)
+            return
+        s = self.session
+        assert s is not None
+        if isinstance(p, codec.Puback):
+            e = s.inflight.get(p.packet_id)
+            if e is not None and e.delivery.qos == 1:
+                del s.inflight[p.packet_id]
+        elif isinstance(p, codec.Pubrec):
+            e = s.inflight.get(p.packet_id)
+            if e is not None and e.delivery.qos == 2:
+                e.state = "pubrel"
+            self.send(_ack(_PUBREL, p.packet_id))
+        elif isinstance(p, codec.Pubcomp):
+            e = s.inflight.get(p.packet_id)
+            if e is not None and e.delivery.qos == 2:
+                del s.inflight[p.packet_id]
+        elif isinstance(p, codec.Pubrel):
+            s.incoming_qos2.discard(p.packet_id)
+            self.send(_ack(_PUBCOMP, p.packet_id))
+        elif isinstance(p, codec.Subscribe):
+            self._on_subscribe(s, p)
+        elif isinstance(p, codec.Unsubscribe):
+            for f in p.topics:
+                if s.subscriptions.pop(f, None) is not None:
+                    self.broker.subs.remove(f, s.client_id)
+            self.send(_ack(0xB0, p.packet_id))
+        elif isinstance(p, codec.Pingreq):
+            self.send(_PINGRESP)
+        elif isinstance(p, codec.Disconnect):
+            self.close("DISCONNECT", will=False)
+        elif isinstance(p, codec.Connect):
+            raise MalformedPacket("CONNECT: a second CONNECT on one connection (spec MQTT-3.1.0-2)")
+        else:
+            raise MalformedPacket(f"{type(p).__name__.upper()}: a client must not send it")
+
+    def _on_publish(self, first: int, body: bytes) -> None:
+        p = codec.decode_body(first, body)
+        assert isinstance(p, codec.Publish)
+        b = self.broker
+        b.stats.messages_received += 1
+        s = self.session
+        assert s is not None
+        qos = p.qos
+        if qos == 2:
+            pid = p.packet_id
+            assert pid is not None
+            self.send(_ack(_PUBREC, pid))
+            if pid in s.incoming_qos2:
+                return  # a duplicate: already routed once (delivery method B, spec 4.3.3)
+            s.incoming_qos2.add(pid)
+        elif qos == 1:
+            assert p.packet_id is not None
+            self.send(_ack(_PUBACK, p.packet_id))
+        if not b.may_publish(self.username, s.client_id, p.topic):
+            b.stats.publish_denied += 1
+            log.debug("%s: publish to %s denied", s.client_id, p.topic)
+            return
+        b.publish(Message(p.topic, p.payload, qos, p.retain))
+
+    # -- CONNECT ---------------------------------------------------------------------------------
+
+    def _on_connect(self, c: codec.Connect) -> None:
+        b = self.broker
+        if c.protocol_level != codec.PROTOCOL_LEVEL:
+            self._refuse(
+                ConnackCode.BAD_PROTOCOL_VERSION, f"protocol level {c.protocol_level}, only 4 is spoken"
+            )
+            return
+        if self.refuse:
+            b.stats.connections_refused += 1
+            self._refuse(
+                ConnackCode.SERVER_UNAVAILABLE, f"connection limit {b.config.max_connections} reached"
+            )
+            return
+        if not c.client_id:
+            if not c.clean_session:
+                self._refuse(ConnackCode.IDENTIFIER_REJECTED, "empty client id with clean session 0")
+                return
+            c.client_id = "ferhal-" + os.urandom(8).hex()
+        if b.authenticator is not None:
+            auth = b.authenticator
+            if auth.needs_hash(c.username, c.password):
+                self.busy = True
+                if self.transport is not None:
+                    self.transport.pause_reading()
+                fut = self.loop.run_in_executor(None, auth.check, c.username, c.password)
+                fut.add_done_callback(lambda f: self._auth_done(c, f))
+                return
+            code = auth.check(c.username, c.password)
+            if code:
+                self._auth_refused(c, code)
+                return
+        self._accept(c)
+
+    def _auth_done(self, c: codec.Connect, fut: asyncio.Future[int]) -> None:
+        self.busy = False
+        if self.closing or self.transport is None or self.transport.is_closing():
+            return
+        self.transport.resume_reading()
+        try:
+            code = fut.result()
+        except Exception as exc:  # scrypt failure on a bad stored entry: refuse, never crash
+            log.error("authentication of %r failed: %s", c.username, exc)
+            code = ConnackCode.NOT_AUTHORIZED
+        if code:
+            self._auth_refused(c, code)
+            return
+        self._accept(c)
+        self._process()
+
+    def _auth_refused(self, c: codec.Connect, code: int) -> None:
+        self.broker.stats.auth_failures += 1
+        self._refuse(code, f"user {c.username!r}: {ConnackCode(code).name.lower()}")
+
+    def _refuse(self, code: int, reason: str) -> None:
+        log.info("%s: CONNACK %#04x: %s", self.peer, code, reason)
+        self.send(codec.encode(codec.Connack(return_code=code, session_present=False)))
+        self.close(reason, will=False)
+
+    def _accept(self, c: codec.Connect) -> None:
+        b = self.broker
+        cid = c.client_id
+        old = b.sessions.get(cid)
+        if old is not None and old.connection is not None:
+            prev: Connection = old.connection
+            log.debug("%s: taken over by a new connection from %s", cid, self.peer)
+            old.connection = None
+            prev.session = None
+            prev.close("session taken over")  # its will is published (abnormal end)
+        session_present = False
+        if c.clean_session or old is None or old.clean:
+            if old is not None:
+                b.discard_session(old)
+            session = Session(cid, c.clean_session, b.config.max_queued_messages, b.config.max_inflight)
+            b.sessions[cid] = session
+        else:
+            session = old
+            session_present = True
+        session.connection = self
+        self.session = session
+        self.client_id = cid
+        self.username = c.username
+        if c.will_topic is not None:
+            self.will = Message(c.will_topic, c.will_payload, c.will_qos, c.will_retain)
+        self.connected = True
+        b.stats.connects_total += 1
+        if self._timer:
+            self._timer.cancel()
+            self._timer = None
+        if c.keep_alive:
+            self.keep_alive = c.keep_alive * 1.5
+            self._timer = self.loop.call_later(self.keep_alive, self._keepalive_check)
+        self.send(codec.encode(codec.Connack(return_code=0, session_present=session_present)))
+        log.debug(
+            "%s connected from %s (clean=%s, keepalive=%s, present=%s)",
+            cid,
+            self.peer,
+            c.clean_session,
+            c.keep_alive,
+            session_present,
+        )
+        if session_present:
+            # Re-send unacknowledged PUBLISH (DUP=1) and PUBREL with their original ids (spec 4.4).
+            for pid, e in session.inflight.items():
+                if e.state == "publish":
+                    b.stats.messages_sent += 1
+                    self.send(session.publish_packet(e.delivery, pid, dup=True))
+                else:
+                    self.send(_ack(_PUBREL, pid))
+        self.pump()
+
+    # -- timers ----------------------------------------------------------------------------------
+
+    def _connect_timeout(self) -> None:
+        self._timer = None
+        if not self.connected and not self.closing:
+            log.debug("%s: no CONNECT within %.1f s, closing", self.peer, self.broker.config.connect_timeout)
+            self.close("connect timeout")
+
+    def _keepalive_check(self) -> None:
+        self._timer = None
+        if self.closing:
+            return
+        idle = self.loop.time() - self.last_rx
+        if idle >= self.keep_alive:
+            log.info("%s: keep-alive expired (%.1f s idle), closing", self.client_id, idle)
+            self.close("keep-alive expired")  # will published
+            if self.transport is not None:
+                self.transport.abort()
+            return
+        self._timer = self.loop.call_later(self.keep_alive - idle, self._keepalive_check)
+
+    # -- subscriptions ---------------------------------------------------------------------------
+
+    def _on_subscribe(self, s: Session, p: codec.Subscribe) -> None:
+        b = self.broker
+        codes: list[int] = []
+        granted: list[tuple[str, int]] = []
+        for f, q in p.topics:
+            err = filter_error(f)
+            if err is not None:
+                log.info("%s: subscribe %r refused: %s", s.client_id, f, err)
+                codes.append(codec.SUBACK_FAILURE)
+                continue
+            if not b.may_subscribe(self.username, s.client_id, f):
+                b.stats.subscribe_denied += 1
+                log.info("%s: subscribe %r denied by ACL", s.client_id, f)
+                codes.append(codec.SUBACK_FAILURE)
+                continue
+            s.subscriptions[f] = q
+            b.subs.add(f, s.client_id, q)
+            codes.append(q)
+            granted.append((f, q))
+        self.send(codec.encode(codec.Suback(p.packet_id, codes)))
+        for f, q in granted:
+            for m in b.retained.matching(f):
+                self.deliver(Delivery(m, min(m.qos, q), retain=True))
+
+
+class Broker:
+    """The broker's state (sessions, subscriptions, retained messages, stats) and its listeners."""
+
+    def __init__(self, config: BrokerConfig | None = None) -> None:
+        self.config = (config or BrokerConfig()).validate()
+        self.loop: asyncio.AbstractEventLoop = None  # type: ignore[assignment]  # set in start()
+        self.sessions: dict[str, Session] = {}
+        self.subs = SubscriptionIndex()
+        self.retained = RetainedStore(self.config.max_retained)
+        self.connections: set[Connection] = set()
+        self.stats = Stats()
+        self.authenticator: Authenticator | None = None
+        if self.config.users_file is not None or not self.config.anonymous_allowed:
+            users = load_password_file(self.config.users_file) if self.config.users_file else {}
+            self.authenticator = Authenticator(users, self.config.anonymous_allowed)
+        self.acl = Acl.from_config(self.config)
+        self.servers: list[asyncio.Server] = []
+        self.addresses: dict[str, tuple[str, int]] = {}
+        self.started = time.monotonic()
+        self._sys_task: asyncio.Task[None] | None = None
+        self._sys_last: dict[str, str] = {}
+
+    # -- lifecycle -------------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Open the listeners (plain, TLS) and start the $SYS publisher."""
+        self.loop = asyncio.get_running_loop()
+        cfg = self.config
+        factory: Callable[[], Connection] = lambda: Connection(self)  # noqa: E731
+        if cfg.plain:
+            srv = await self.loop.create_server(factory, cfg.host, cfg.port, reuse_address=True, backlog=512)
+            self.servers.append(srv)
+            self.addresses["mqtt"] = srv.sockets[0].getsockname()[:2]
+        if cfg.tls_enabled:
+            ctx = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+            ctx.load_cert_chain(str(cfg.tls_certfile), str(cfg.tls_keyfile))
+            srv = await self.loop.create_server(
+                factory,
+                cfg.host,
+                cfg.tls_port,
+                ssl=ctx,
+                reuse_address=True,
+                backlog=512,
+                ssl_handshake_timeout=cfg.connect_timeout,
+            )
+            self.servers.append(srv)
+            self.addresses["mqtts"] = srv.sockets[0].getsockname()[:2]
+        for kind, (host, port) in self.addresses.items():
+            log.info("listening on %s://%s:%d", kind, host, port)
+        if cfg.sys_interval > 0:
+            self._sys_task = self.loop.create_task(self._sys_loop())
+
+    async def stop(self) -> None:
+        """Close listeners and every connection."""
+        if self._sys_task:
+            self._sys_task.cancel()
+        for srv in self.servers:
+            srv.close()
+        for conn in list(self.connections):
+            conn.will = None  # a broker shutdown is not the client's abnormal end
+            if conn.transport is not None:
+                conn.transport.abort()
+        for srv in self.servers:
+            await srv.wait_closed()
+
+    # -- routing ---------------------------------------------------------------------------------
+
+    def may_publish(self, username: str | None, client_id: str, topic: str) -> bool:
+        """Clients may not publish to $-topics; the ACL (if any) decides the rest."""
+        if topic.startswith("$"):
+            return False
+        return self.acl is None or self.acl.can_publish(username, client_id, topic)
+
+    def may_subscribe(self, username: str | None, client_id: str, topic_filter: str) -> bool:
+        """The ACL (if any) decides."""
+        return self.acl is None or self.acl.can_subscribe(username, client_id, topic_filter)
+
+    def publish(self, m: Message) -> None:
+        """Store if retained, then deliver to every matching session once, at min(message, granted) QoS."""
+        if m.retain:
+            if not self.retained.put(m):
+                log.warning("retained store full (%d): %s not kept", self.config.max_retained, m.topic)
+        targets = self.subs.match(m.topic)
+        if not targets:
+            return
+        sessions = self.sessions
+        stats = self.stats
+        mq = m.qos
+        for cid, sq in targets.items():
+            s = sessions.get(cid)
+            if s is None:
+                continue
+            d = Delivery(m, sq if sq < mq else mq)
+            conn = s.connection
+            if conn is not None and conn.connected and not conn.closing:
+                conn.deliver(d)
+            elif d.qos:  # offline persistent sessions keep QoS 1/2 only (spec 3.1.2.4)
+                stats.messages_dropped += s.enqueue(d)
+
+    def publish_will(self, will: Message, username: str | None, client_id: str) -> None:
+        """Publish a will message if the ACL lets its owner publish there."""
+        if self.may_publish(username, client_id, will.topic):
+            self.publish(will)
+        else:
+            self.stats.publish_denied += 1
+
+    def discard_session(self, s: Session) -> None:
+        """Forget a session and its subscriptions."""
+        for f in s.subscriptions:
+            self.subs.remove(f, s.client_id)
+        s.subscriptions.clear()
+        if self.sessions.get(s.client_id) is s:
+            del self.sessions[s.client_id]
+
+    # -- $SYS ------------------------------------------------------------------------------------
+
+    def sys_values(self) -> dict[str, str]:
+        """The $SYS/broker/... topics and their current values."""
+        st = self.stats
+        connected = sum(1 for c in self.connections if c.connected and not c.closing)
+        vals = {
+            "version": VERSION,
+            "uptime": f"{int(time.monotonic() - self.started)} seconds",
+            "clients/connected": str(connected),
+            "clients/total": str(len(self.sessions)),
+            "subscriptions/count": str(len(self.subs)),
+            "retained messages/count": str(len(self.retained)),
+        }
+        for f in fields(st):
+            vals[f.name.replace("_", "/", 1)] = str(getattr(st, f.name))
+        return vals
+
+    def publish_sys(self) -> None:
+        """Publish every changed $SYS value, retained, at QoS 0."""
+        for key, value in self.sys_values().items():
+            if self._sys_last.get(key) == value:
+                continue
+            self._sys_last[key] = value
+            self.publish(Message(f"$SYS/broker/{key}", value.encode(), 0, True))
+
+    async def _sys_loop(self) -> None:
+        while True:
+            try:
+                self.publish_sys()
+            except Exception:  # never let $SYS bookkeeping take the broker down
+                log.exception("$SYS publish failed")
+            await asyncio.sleep(self.config.sys_interval)
