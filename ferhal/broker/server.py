@@ -219,7 +219,7 @@ class Connection(asyncio.Protocol):
                 else:
                     self._dispatch(codec.decode_body(first, body))
         except MalformedPacket as exc:
-            self.broker.stats.malformed += 1
+            self.broker.stats.packets_malformed += 1
             log.warning("%s (%s): protocol violation, closing: %s", self.client_id or "-", self.peer, exc)
             self.close(str(exc))
         finally:
