@@ -414,6 +414,7 @@ def _decode_connect(r: _Reader) -> Connect:
     c = Connect(protocol_name=name, protocol_level=level)
     if level != PROTOCOL_LEVEL:
         # The caller answers CONNACK 0x01; the rest of the packet may follow another spec.
+        r.rest()
         return c
     if flags & 1:
         raise MalformedPacket("CONNECT flags: reserved bit 0 is set (spec MQTT-3.1.2-3)")

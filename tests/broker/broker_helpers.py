@@ -1,4 +1,4 @@
-"""Broker test helpers and fixtures: ferhal-broker and a real mosquitto as subprocesses on free loopback ports, plus clients.
+"""Broker test helpers: ferhal-broker and a real mosquitto as subprocesses on free loopback ports, clients.
 
 The same pub/sub tests run against both brokers, so they test MQTT behaviour, not ferhal's quirks.
 """
@@ -96,7 +96,9 @@ def _stop(b: BrokerProc) -> None:
             b.proc.wait(5)
 
 
-def start_ferhal(tmp: Path, config: str | None = None, args: tuple[str, ...] = (), tls: bool = False) -> BrokerProc:
+def start_ferhal(
+    tmp: Path, config: str | None = None, args: tuple[str, ...] = (), tls: bool = False
+) -> BrokerProc:
     """Start ferhal-broker on a free port; ``config`` is TOML text (port added by this helper)."""
     port = free_port()
     tls_port = free_port() if tls else None
@@ -213,7 +215,9 @@ class Paho:
 
     def __post_init__(self) -> None:
         self.client = mqtt.Client(
-            mqtt.CallbackAPIVersion.VERSION2, client_id=self.client_id, clean_session=self.clean,
+            mqtt.CallbackAPIVersion.VERSION2,
+            client_id=self.client_id,
+            clean_session=self.clean,
             protocol=mqtt.MQTTv311,
         )
         self.connack: queue.Queue[tuple[int, bool]] = queue.Queue()

@@ -1,4 +1,4 @@
-"""Makes the broker test helpers importable (pytest runs with --import-mode=importlib) and registers fixtures."""
+"""Makes the broker test helpers importable (pytest --import-mode=importlib) and registers fixtures."""
 
 from __future__ import annotations
 

@@ -11,8 +11,17 @@ from ferhal.broker import codec
 from ferhal.broker.codec import MalformedPacket, StreamDecoder, decode_body, encode, parse_fixed_header
 
 ALL_PACKETS = [
-    codec.Connect(client_id="c1", clean_session=False, keep_alive=30, will_topic="w/t", will_payload=b"bye",
-                  will_qos=2, will_retain=True, username="ü", password=b"\x00pw"),
+    codec.Connect(
+        client_id="c1",
+        clean_session=False,
+        keep_alive=30,
+        will_topic="w/t",
+        will_payload=b"bye",
+        will_qos=2,
+        will_retain=True,
+        username="ü",
+        password=b"\x00pw",
+    ),
     codec.Connect(client_id="", clean_session=True),
     codec.Connack(return_code=5, session_present=False),
     codec.Connack(return_code=0, session_present=True),
@@ -53,8 +62,16 @@ def test_all_fourteen_types_covered() -> None:
 
 @pytest.mark.parametrize(
     ("n", "encoded"),
-    [(0, b"\x00"), (127, b"\x7f"), (128, b"\x80\x01"), (16383, b"\xff\x7f"), (16384, b"\x80\x80\x01"),
-     (2097151, b"\xff\xff\x7f"), (2097152, b"\x80\x80\x80\x01"), (268435455, b"\xff\xff\xff\x7f")],
+    [
+        (0, b"\x00"),
+        (127, b"\x7f"),
+        (128, b"\x80\x01"),
+        (16383, b"\xff\x7f"),
+        (16384, b"\x80\x80\x01"),
+        (2097151, b"\xff\xff\x7f"),
+        (2097152, b"\x80\x80\x80\x01"),
+        (268435455, b"\xff\xff\xff\x7f"),
+    ],
 )
 def test_remaining_length_boundaries(n: int, encoded: bytes) -> None:
     """The spec's table 2.4 boundaries, both ways."""
@@ -190,13 +207,17 @@ def test_fuzz_every_first_byte(first: int, body: bytes) -> None:
         pass
 
 
-_topic = st.text(st.characters(blacklist_characters="+#\x00", blacklist_categories=("Cs",)), min_size=1, max_size=40)
+_topic = st.text(
+    st.characters(blacklist_characters="+#\x00", blacklist_categories=("Cs",)), min_size=1, max_size=40
+)
 
 
 @settings(max_examples=300, deadline=None)
 @given(_topic, st.binary(max_size=1000), st.integers(0, 2), st.booleans(), st.integers(1, 65535))
 def test_publish_round_trip_property(topic: str, payload: bytes, qos: int, retain: bool, pid: int) -> None:
-    p = codec.Publish(topic, payload, qos=qos, retain=retain, dup=bool(qos) and retain, packet_id=pid if qos else None)
+    p = codec.Publish(
+        topic, payload, qos=qos, retain=retain, dup=bool(qos) and retain, packet_id=pid if qos else None
+    )
     assert _decode_one(encode(p)) == p
 
 

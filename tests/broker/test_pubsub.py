@@ -1,4 +1,4 @@
-"""Core MQTT 3.1.1 behaviour with foreign clients (paho, mosquitto_pub/sub), run on ferhal-broker AND mosquitto."""
+"""Core MQTT 3.1.1 behaviour with foreign clients (paho, mosquitto_pub/sub), on both ferhal and mosquitto."""
 
 from __future__ import annotations
 
@@ -139,8 +139,12 @@ def test_retained_will_on_keepalive_expiry(broker, raw_factory, paho_factory) ->
     watcher.connect()
     watcher.subscribe((t, 1))
     r = raw_factory(broker.port)
-    assert r.connect(uid("ka"), keep_alive=1, will_topic=t, will_payload=b"expired", will_qos=1,
-                     will_retain=True).return_code == 0
+    assert (
+        r.connect(
+            uid("ka"), keep_alive=1, will_topic=t, will_payload=b"expired", will_qos=1, will_retain=True
+        ).return_code
+        == 0
+    )
     assert r.closed_by_broker(timeout=DEADLINE)
     assert watcher.expect(1)[0].payload == b"expired"
     late = paho_factory(broker.port)
@@ -208,7 +212,9 @@ def test_persistent_session_keeps_subscriptions_and_queued_messages(broker, paho
     got = again.expect(5)
     # Order is guaranteed per QoS level (spec 4.6); paho hands QoS 2 messages over only after PUBREL.
     for q in (1, 2):
-        assert [m.payload for m in got if m.qos == q] == [f"q{i}".encode() for i in range(5) if 1 + i % 2 == q]
+        assert [m.payload for m in got if m.qos == q] == [
+            f"q{i}".encode() for i in range(5) if 1 + i % 2 == q
+        ]
     pub.publish(t, b"live", qos=1)  # the subscription survived too
     assert again.expect(1)[0].payload == b"live"
     again.disconnect()
@@ -355,17 +361,41 @@ def test_second_connect_closes(broker, raw_factory) -> None:
 def test_mosquitto_cli_tools(broker) -> None:
     t = uid("cli")
     port = str(broker.port)
-    subprocess.run(["mosquitto_pub", "-h", "127.0.0.1", "-p", port, "-t", f"{t}/r", "-m", "kept", "-r", "-q", "1"],
-                   check=True, timeout=DEADLINE)
-    sub = subprocess.Popen(["mosquitto_sub", "-h", "127.0.0.1", "-p", port, "-t", f"{t}/#", "-q", "2", "-v",
-                            "-C", "3", "-W", str(int(DEADLINE))], stdout=subprocess.PIPE, text=True)
+    subprocess.run(
+        ["mosquitto_pub", "-h", "127.0.0.1", "-p", port, "-t", f"{t}/r", "-m", "kept", "-r", "-q", "1"],
+        check=True,
+        timeout=DEADLINE,
+    )
+    sub = subprocess.Popen(
+        [
+            "mosquitto_sub",
+            "-h",
+            "127.0.0.1",
+            "-p",
+            port,
+            "-t",
+            f"{t}/#",
+            "-q",
+            "2",
+            "-v",
+            "-C",
+            "3",
+            "-W",
+            str(int(DEADLINE)),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         # the retained message arrives first; once it is seen, the subscription exists
         first = sub.stdout.readline()
         assert first.strip() == f"{t}/r kept"
         for q, msg in ((2, "two"), (0, "zero")):
-            subprocess.run(["mosquitto_pub", "-h", "127.0.0.1", "-p", port, "-t", f"{t}/x", "-m", msg,
-                            "-q", str(q)], check=True, timeout=DEADLINE)
+            subprocess.run(
+                ["mosquitto_pub", "-h", "127.0.0.1", "-p", port, "-t", f"{t}/x", "-m", msg, "-q", str(q)],
+                check=True,
+                timeout=DEADLINE,
+            )
         out, _ = sub.communicate(timeout=DEADLINE)
     finally:
         if sub.poll() is None:
@@ -373,5 +403,8 @@ def test_mosquitto_cli_tools(broker) -> None:
             sub.wait()
     assert sub.returncode == 0
     assert out.splitlines() == [f"{t}/x two", f"{t}/x zero"]
-    subprocess.run(["mosquitto_pub", "-h", "127.0.0.1", "-p", port, "-t", f"{t}/r", "-n", "-r"], check=True,
-                   timeout=DEADLINE)
+    subprocess.run(
+        ["mosquitto_pub", "-h", "127.0.0.1", "-p", port, "-t", f"{t}/r", "-n", "-r"],
+        check=True,
+        timeout=DEADLINE,
+    )
