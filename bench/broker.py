@@ -1,0 +1,294 @@
+"""Benchmark ferhal-broker against mosquitto in the same run: throughput and latency under a frame stream.
+
+Run: python bench/broker.py [--messages N] [--publishers P] [--quick]
+Both brokers are started here on free loopback ports. Clients are bare paho-mqtt (MQTTv311), every
+publisher and subscriber in its own process so the load generator is not one Python thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import shutil
+import socket
+import statistics
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import paho.mqtt.client as mqtt
+
+PAYLOAD = 64
+FRAME = 15_000
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(port: int, proc: subprocess.Popen[bytes]) -> None:
+    end = time.monotonic() + 15
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise SystemExit(f"broker exited with {proc.returncode}")
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return
+        except OSError:
+            time.sleep(0.05)
+    raise SystemExit(f"broker not listening on {port}")
+
+
+def start_broker(name: str, tmp: Path) -> tuple[subprocess.Popen[bytes], int]:
+    port = free_port()
+    if name == "mosquitto":
+        conf = tmp / "mosquitto.conf"
+        conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+        cmd = [shutil.which("mosquitto") or "/usr/sbin/mosquitto", "-c", str(conf)]
+    else:
+        script = Path(sys.executable).with_name("ferhal-broker")
+        cmd = [str(script)] if script.exists() else [sys.executable, "-m", "ferhal.broker.cli"]
+        cmd += ["--port", str(port), "-q"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_port(port, proc)
+    return proc, port
+
+
+def client(cid: str) -> mqtt.Client:
+    c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=cid, protocol=mqtt.MQTTv311)
+    c.max_inflight_messages_set(100)
+    c.max_queued_messages_set(0)
+    return c
+
+
+# --- throughput -----------------------------------------------------------------------------------
+
+
+def subscriber(port: int, topic: str, qos: int, expected: int, ready, start, results) -> None:  # noqa: ANN001
+    n = 0
+    first = last = 0.0
+
+    def on_message(_c, _u, _m) -> None:  # noqa: ANN001
+        nonlocal n, first, last
+        now = time.monotonic()
+        if not n:
+            first = now
+        n += 1
+        last = now
+
+    c = client(f"sub-{os.getpid()}")
+    c.on_message = on_message
+    c.connect("127.0.0.1", port, keepalive=60)
+    c.subscribe(topic, qos)
+    c.loop_start()
+    time.sleep(0.3)  # SUBACK settles (bench only: tests poll instead)
+    ready.wait()
+    start.wait()
+    deadline = time.monotonic() + 120
+    quiet = 0.0
+    prev = -1
+    while n < expected and time.monotonic() < deadline:
+        time.sleep(0.05)
+        if n == prev:
+            quiet += 0.05
+            if quiet > 3.0:  # QoS 0 may be dropped: stop when nothing came for 3 s
+                break
+        else:
+            quiet = 0.0
+            prev = n
+    c.loop_stop()
+    c.disconnect()
+    results.put((n, first, last))
+
+
+def publisher(port: int, topic: str, qos: int, count: int, ready, start, results) -> None:  # noqa: ANN001
+    c = client(f"pub-{os.getpid()}")
+    c.connect("127.0.0.1", port, keepalive=60)
+    c.loop_start()
+    payload = b"x" * PAYLOAD
+    ready.wait()
+    start.wait()
+    t0 = time.monotonic()
+    info = None
+    for _ in range(count):
+        info = c.publish(topic, payload, qos)
+    if info is not None:
+        info.wait_for_publish(120)
+    while c.want_write():
+        time.sleep(0.01)
+    results.put(("pub", time.monotonic() - t0))
+    time.sleep(0.5)
+    c.loop_stop()
+    c.disconnect()
+
+
+def throughput(port: int, qos: int, fanout: int, publishers: int, per_pub: int) -> tuple[float, float]:
+    """Return (delivered messages/s, fraction delivered)."""
+    ctx = mp.get_context("fork")
+    ready = ctx.Barrier(fanout + publishers + 1)
+    start = ctx.Barrier(fanout + publishers + 1)
+    results = ctx.Queue()
+    topic = f"bench/{qos}/{fanout}/{time.monotonic_ns()}"
+    expected = per_pub * publishers
+    procs = [
+        ctx.Process(target=subscriber, args=(port, topic, qos, expected, ready, start, results))
+        for _ in range(fanout)
+    ]
+    procs += [
+        ctx.Process(target=publisher, args=(port, topic, qos, per_pub, ready, start, results))
+        for _ in range(publishers)
+    ]
+    for p in procs:
+        p.start()
+    ready.wait()
+    start.wait()
+    subs = []
+    for _ in range(len(procs)):
+        r = results.get(timeout=200)
+        if r[0] != "pub":
+            subs.append(r)
+    for p in procs:
+        p.join(30)
+    got = sum(n for n, _, _ in subs)
+    first = min(f for n, f, _ in subs if n)
+    last = max(la for n, _, la in subs if n)
+    return got / max(last - first, 1e-9), got / (expected * fanout)
+
+
+# --- latency under a frame stream -----------------------------------------------------------------
+
+
+def frame_stream(port: int, seconds: float, ready, start) -> None:  # noqa: ANN001
+    c = client(f"frames-{os.getpid()}")
+    c.connect("127.0.0.1", port, keepalive=60)
+    c.loop_start()
+    frame = os.urandom(FRAME)
+    ready.wait()
+    start.wait()
+    t_end = time.monotonic() + seconds
+    nxt = time.monotonic()
+    while time.monotonic() < t_end:
+        c.publish("bench/frames", frame, 0)
+        nxt += 1 / 30
+        time.sleep(max(0.0, nxt - time.monotonic()))
+    c.loop_stop()
+    c.disconnect()
+
+
+def frame_sink(port: int, seconds: float, ready, start) -> None:  # noqa: ANN001
+    c = client(f"fsink-{os.getpid()}")
+    c.connect("127.0.0.1", port, keepalive=60)
+    c.subscribe("bench/frames", 0)
+    c.loop_start()
+    ready.wait()
+    start.wait()
+    time.sleep(seconds + 1)
+    c.loop_stop()
+    c.disconnect()
+
+
+def pinger(port: int, seconds: float, ready, start) -> None:  # noqa: ANN001
+    c = client(f"ping-{os.getpid()}")
+    c.connect("127.0.0.1", port, keepalive=60)
+    c.loop_start()
+    ready.wait()
+    start.wait()
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        c.publish("bench/ping", struct.pack("!q", time.monotonic_ns()), 0)
+        time.sleep(0.005)
+    c.loop_stop()
+    c.disconnect()
+
+
+def latency(port: int, seconds: float) -> tuple[float, float, int]:
+    """p50/p99 publish-to-deliver latency (ms) of small messages while 30 fps x 15 KB frames flow."""
+    ctx = mp.get_context("fork")
+    ready = ctx.Barrier(4)
+    start = ctx.Barrier(4)
+    lat: list[float] = []
+
+    def on_message(_c, _u, m) -> None:  # noqa: ANN001
+        lat.append((time.monotonic_ns() - struct.unpack("!q", m.payload)[0]) / 1e6)
+
+    c = client("lat-sub")
+    c.on_message = on_message
+    c.connect("127.0.0.1", port, keepalive=60)
+    c.subscribe("bench/ping", 0)
+    c.loop_start()
+    time.sleep(0.3)
+    procs = [
+        ctx.Process(target=f, args=(port, seconds, ready, start)) for f in (frame_stream, frame_sink, pinger)
+    ]
+    for p in procs:
+        p.start()
+    ready.wait()
+    start.wait()
+    for p in procs:
+        p.join(seconds + 30)
+    time.sleep(0.5)
+    c.loop_stop()
+    c.disconnect()
+    lat.sort()
+    return statistics.median(lat), lat[int(len(lat) * 0.99) - 1], len(lat)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--messages", type=int, default=20000, help="messages per publisher (QoS 0)")
+    ap.add_argument("--publishers", type=int, default=2)
+    ap.add_argument("--seconds", type=float, default=8.0, help="latency run length")
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    if args.quick:
+        args.messages, args.seconds = 3000, 3.0
+    brokers = ["ferhal", "mosquitto"]
+    res: dict[tuple[str, str], tuple[float, ...]] = {}
+    with tempfile.TemporaryDirectory() as td:
+        for name in brokers:
+            proc, port = start_broker(name, Path(td))
+            try:
+                for qos in (0, 1):
+                    for fanout in (1, 10):
+                        per_pub = args.messages if qos == 0 else args.messages // 4
+                        if fanout == 10:
+                            per_pub //= 5
+                        rate, frac = throughput(port, qos, fanout, args.publishers, per_pub)
+                        res[(name, f"qos{qos} fan-out {fanout}")] = (rate, frac)
+                        print(
+                            f"{name:10s} QoS {qos} fan-out {fanout:2d}: {rate:9.0f} msg/s delivered "
+                            f"({frac:.1%} of sent)",
+                            flush=True,
+                        )
+                p50, p99, n = latency(port, args.seconds)
+                res[(name, "latency")] = (p50, p99, n)
+                print(
+                    f"{name:10s} latency under 30 fps x 15 KB: p50 {p50:.2f} ms  p99 {p99:.2f} ms  (n={n})",
+                    flush=True,
+                )
+            finally:
+                proc.terminate()
+                proc.wait(10)
+    print("\n| case | ferhal-broker | mosquitto | ferhal / mosquitto |\n|---|---|---|---|")
+    for qos in (0, 1):
+        for fanout in (1, 10):
+            k = f"qos{qos} fan-out {fanout}"
+            f, m = res[("ferhal", k)], res[("mosquitto", k)]
+            print(
+                f"| throughput {k} (msg/s delivered) | {f[0]:.0f} ({f[1]:.0%}) | {m[0]:.0f} ({m[1]:.0%}) "
+                f"| {f[0] / m[0]:.2f} |"
+            )
+    f, m = res[("ferhal", "latency")], res[("mosquitto", "latency")]
+    print(f"| latency p50 (ms) | {f[0]:.2f} | {m[0]:.2f} | {f[0] / m[0]:.2f} |")
+    print(f"| latency p99 (ms) | {f[1]:.2f} | {m[1]:.2f} | {f[1] / m[1]:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
