@@ -23,6 +23,9 @@ from pathlib import Path
 import paho.mqtt.client as mqtt
 
 PAYLOAD = 64
+# Same per-client limits on both brokers, large enough that nothing is dropped: the run measures flow.
+INFLIGHT = 100
+QUEUED = 1_000_000
 FRAME = 15_000
 
 
@@ -49,12 +52,17 @@ def start_broker(name: str, tmp: Path) -> tuple[subprocess.Popen[bytes], int]:
     port = free_port()
     if name == "mosquitto":
         conf = tmp / "mosquitto.conf"
-        conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+        conf.write_text(
+            f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+            f"max_inflight_messages {INFLIGHT}\nmax_queued_messages {QUEUED}\n"
+        )
         cmd = [shutil.which("mosquitto") or "/usr/sbin/mosquitto", "-c", str(conf)]
     else:
         script = Path(sys.executable).with_name("ferhal-broker")
         cmd = [str(script)] if script.exists() else [sys.executable, "-m", "ferhal.broker.cli"]
-        cmd += ["--port", str(port), "-q"]
+        conf = tmp / "ferhal.toml"
+        conf.write_text(f"[limits]\nmax_inflight = {INFLIGHT}\nmax_queued_messages = {QUEUED}\n")
+        cmd += ["--port", str(port), "-q", "--config", str(conf)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_port(port, proc)
     return proc, port

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import os
+import socket
 import ssl
 import struct
 import time
@@ -80,6 +81,12 @@ class Connection(asyncio.Protocol):
         peer = transport.get_extra_info("peername")
         self.peer = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
         transport.set_write_buffer_limits(high=256 * 1024, low=64 * 1024)
+        sock = transport.get_extra_info("socket")
+        if sock is not None and sock.family in (socket.AF_INET, socket.AF_INET6):
+            try:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # acks must not wait for Nagle
+            except OSError:
+                pass
         b = self.broker
         n = len(b.connections)
         b.connections.add(self)
@@ -104,10 +111,17 @@ class Connection(asyncio.Protocol):
         return False  # close our side too
 
     def pause_writing(self) -> None:
+        # Backpressure: a client that does not read gets nothing more read from it either, so its
+        # acknowledgements (PUBACK, PUBREC, ...) cannot pile up in our write buffer.
         self.writable = False
+        if self.transport is not None and not self.busy:
+            self.transport.pause_reading()
 
     def resume_writing(self) -> None:
         self.writable = True
+        self.last_rx = self.loop.time()  # we were not reading: silence was ours, not the client's
+        if self.transport is not None and not self.busy and not self.closing:
+            self.transport.resume_reading()
         self.pump()
 
     def connection_lost(self, exc: Exception | None) -> None:
@@ -332,7 +346,8 @@ class Connection(asyncio.Protocol):
         self.busy = False
         if self.closing or self.transport is None or self.transport.is_closing():
             return
-        self.transport.resume_reading()
+        if self.writable:
+            self.transport.resume_reading()
         try:
             code = fut.result()
         except Exception as exc:  # scrypt failure on a bad stored entry: refuse, never crash
@@ -417,6 +432,8 @@ class Connection(asyncio.Protocol):
         self._timer = None
         if self.closing:
             return
+        if not self.writable:  # reading is paused by our own backpressure; resume_writing resets last_rx
+            self.last_rx = self.loop.time()
         idle = self.loop.time() - self.last_rx
         if idle >= self.keep_alive:
             log.info("%s: keep-alive expired (%.1f s idle), closing", self.client_id, idle)
