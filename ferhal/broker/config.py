@@ -154,7 +154,7 @@ def load_config(path: str | Path, base: BrokerConfig | None = None) -> BrokerCon
             if isinstance(v, bool) and typ is not bool or not isinstance(v, typ):
                 raise ConfigError(f"config {path}: {prefix}{k} = {v!r} has the wrong type")
             if name in _PATHS:
-                v = (path.parent / v).resolve()
+                v = (path.parent / str(v)).resolve()
             setattr(cfg, name, v)
     try:
         return cfg.validate()

@@ -11,6 +11,7 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, fields
+from typing import cast
 
 from ferhal.broker import codec
 from ferhal.broker.auth import Acl, Authenticator, load_password_file
@@ -76,8 +77,9 @@ class Connection(asyncio.Protocol):
 
     # -- asyncio.Protocol ------------------------------------------------------------------------
 
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]  # uvloop's transports are not subclasses
+    def connection_made(self, base: asyncio.BaseTransport) -> None:
+        transport = cast(asyncio.Transport, base)  # uvloop's transports are not asyncio.Transport subclasses
+        self.transport = transport
         peer = transport.get_extra_info("peername")
         self.peer = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
         transport.set_write_buffer_limits(high=256 * 1024, low=64 * 1024)
@@ -175,6 +177,12 @@ class Connection(asyncio.Protocol):
         self._flush()
         if self.transport is not None:
             self.transport.close()
+            # close() waits for the write buffer to drain; a peer that never reads must not hold us.
+            self.loop.call_later(5.0, self._abort)
+
+    def _abort(self) -> None:
+        if self.transport is not None and self in self.broker.connections:
+            self.transport.abort()
 
     # -- delivery --------------------------------------------------------------------------------
 

@@ -1,0 +1,67 @@
+"""The Broker class in-process on the stock asyncio loop, and the daemon's loopback-only default."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+from ferhal.broker import Broker, BrokerConfig, codec
+
+
+async def _read(
+    reader: asyncio.StreamReader, dec: codec.StreamDecoder, pending: list[codec.Packet]
+) -> codec.Packet:
+    while not pending:
+        data = await asyncio.wait_for(reader.read(65536), 10)
+        assert data, "closed"
+        pending += dec.feed(data)
+    return pending.pop(0)
+
+
+async def _scenario() -> tuple[list[codec.Packet], int]:
+    broker = Broker(BrokerConfig(port=0, sys_interval=0))
+    await broker.start()
+    host, port = broker.addresses["mqtt"]
+    try:
+        reader, writer = await asyncio.open_connection(host, port)
+        dec, pending = codec.StreamDecoder(), []
+        writer.write(codec.encode(codec.Connect(client_id="inproc")))
+        writer.write(codec.encode(codec.Subscribe(1, [("x/#", 1)])))
+        writer.write(codec.encode(codec.Publish("x/y", b"hello", qos=1, packet_id=2)))
+        got = [await _read(reader, dec, pending) for _ in range(4)]
+        writer.close()
+        return got, broker.stats.messages_received
+    finally:
+        await broker.stop()
+
+
+def test_broker_in_process_on_stock_asyncio() -> None:
+    got, received = asyncio.run(_scenario())
+    assert got[0] == codec.Connack(0, False)
+    assert got[1] == codec.Suback(1, [1])
+    rest = sorted(got[2:], key=lambda p: type(p).__name__)
+    assert rest[0] == codec.Puback(2)
+    assert isinstance(rest[1], codec.Publish) and (rest[1].topic, rest[1].payload, rest[1].qos) == (
+        "x/y",
+        b"hello",
+        1,
+    )
+    assert received == 1
+
+
+def _listening_addresses(port: int) -> set[str]:
+    out = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not Path(table).exists():
+            continue
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            addr, p = local.split(":")
+            if int(p, 16) == port and state == "0A":
+                out.add(addr)
+    return out
+
+
+def test_daemon_binds_loopback_by_default(ferhal_factory) -> None:
+    b = ferhal_factory()
+    assert _listening_addresses(b.port) == {"0100007F"}  # 127.0.0.1, little-endian hex
