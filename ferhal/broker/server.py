@@ -28,6 +28,13 @@ _PUBREC = 0x50
 _PUBREL = 0x62
 _PUBCOMP = 0x70
 _PINGRESP = b"\xd0\x00"
+_ACK_TYPES = frozenset((_PUBACK, _PUBREC, _PUBREL, _PUBCOMP))
+_ACK_FIRST = {codec.Puback: _PUBACK, codec.Pubrec: _PUBREC, codec.Pubrel: _PUBREL, codec.Pubcomp: _PUBCOMP}
+
+
+def encode_ack_type(p: codec.Puback | codec.Pubrec | codec.Pubrel | codec.Pubcomp) -> int:
+    """The fixed-header first byte of an acknowledgement packet."""
+    return _ACK_FIRST[type(p)]
 
 
 @dataclass
@@ -234,6 +241,14 @@ class Connection(asyncio.Protocol):
                 end = pos + hlen + length
                 if end > len(buf):
                     break
+                if length == 2 and first in _ACK_TYPES and self.connected:
+                    # Fast path for the acknowledgements that dominate QoS 1/2 traffic.
+                    pid = (buf[pos + hlen] << 8) | buf[pos + hlen + 1]
+                    pos = end
+                    if not pid:
+                        raise MalformedPacket("ack packet identifier: 0 is not allowed (spec 2.3.1)")
+                    self._on_ack(first, pid)
+                    continue
                 body = bytes(buf[pos + hlen : end])
                 pos = end
                 if first & 0xF0 == 0x30 and self.connected:
@@ -259,22 +274,8 @@ class Connection(asyncio.Protocol):
             return
         s = self.session
         assert s is not None
-        if isinstance(p, codec.Puback):
-            e = s.inflight.get(p.packet_id)
-            if e is not None and e.delivery.qos == 1:
-                del s.inflight[p.packet_id]
-        elif isinstance(p, codec.Pubrec):
-            e = s.inflight.get(p.packet_id)
-            if e is not None and e.delivery.qos == 2:
-                e.state = "pubrel"
-            self.send(_ack(_PUBREL, p.packet_id))
-        elif isinstance(p, codec.Pubcomp):
-            e = s.inflight.get(p.packet_id)
-            if e is not None and e.delivery.qos == 2:
-                del s.inflight[p.packet_id]
-        elif isinstance(p, codec.Pubrel):
-            s.incoming_qos2.discard(p.packet_id)
-            self.send(_ack(_PUBCOMP, p.packet_id))
+        if isinstance(p, codec.Puback | codec.Pubrec | codec.Pubcomp | codec.Pubrel):
+            self._on_ack(encode_ack_type(p), p.packet_id)
         elif isinstance(p, codec.Subscribe):
             self._on_subscribe(s, p)
         elif isinstance(p, codec.Unsubscribe):
@@ -290,6 +291,27 @@ class Connection(asyncio.Protocol):
             raise MalformedPacket("CONNECT: a second CONNECT on one connection (spec MQTT-3.1.0-2)")
         else:
             raise MalformedPacket(f"{type(p).__name__.upper()}: a client must not send it")
+
+    def _on_ack(self, first: int, pid: int) -> None:
+        """PUBACK, PUBREC, PUBCOMP (for our deliveries) and PUBREL (for the client's QoS 2 publish)."""
+        s = self.session
+        assert s is not None
+        if first == _PUBACK:
+            e = s.inflight.get(pid)
+            if e is not None and e.delivery.qos == 1:
+                del s.inflight[pid]
+        elif first == _PUBREC:
+            e = s.inflight.get(pid)
+            if e is not None and e.delivery.qos == 2:
+                e.state = "pubrel"
+            self.send(_ack(_PUBREL, pid))
+        elif first == _PUBCOMP:
+            e = s.inflight.get(pid)
+            if e is not None and e.delivery.qos == 2:
+                del s.inflight[pid]
+        else:
+            s.incoming_qos2.discard(pid)
+            self.send(_ack(_PUBCOMP, pid))
 
     def _on_publish(self, first: int, body: bytes) -> None:
         p = codec.decode_body(first, body)

@@ -7,14 +7,14 @@ from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from ferhal.broker.codec import encode_publish, encode_string
+from ferhal.broker.codec import encode_publish, encode_remaining_length, encode_string
 from ferhal.broker.topics import has_wildcard, matches
 
 
 class Message:
     """One application message as routed inside the broker (topic pre-encoded once for every subscriber)."""
 
-    __slots__ = ("topic", "topic_bytes", "payload", "qos", "retain", "_qos0_packet")
+    __slots__ = ("topic", "topic_bytes", "payload", "qos", "retain", "_qos0_packet", "_heads")
 
     def __init__(self, topic: str, payload: bytes, qos: int, retain: bool = False) -> None:
         self.topic = topic
@@ -23,6 +23,7 @@ class Message:
         self.qos = qos
         self.retain = retain
         self._qos0_packet: bytes | None = None
+        self._heads: dict[int, bytes] | None = None
 
     def qos0_packet(self) -> bytes:
         """The QoS 0, retain 0 PUBLISH bytes, built once and shared by every QoS 0 subscriber."""
@@ -30,6 +31,22 @@ class Message:
         if p is None:
             p = self._qos0_packet = encode_publish(self.topic_bytes, self.payload, 0, False, False, None)
         return p
+
+    def packet(self, qos: int, retain: bool, dup: bool, pid: int | None) -> bytes:
+        """PUBLISH bytes at QoS 1/2: fixed header + topic are built once per (qos, retain, dup)."""
+        if not qos:
+            return encode_publish(self.topic_bytes, self.payload, 0, retain, False, None)
+        heads = self._heads
+        if heads is None:
+            heads = self._heads = {}
+        key = qos << 2 | retain << 1 | dup
+        head = heads.get(key)
+        if head is None:
+            first = 0x30 | (qos << 1) | (1 if retain else 0) | (8 if dup else 0)
+            body_len = len(self.topic_bytes) + 2 + len(self.payload)
+            head = heads[key] = bytes((first,)) + encode_remaining_length(body_len) + self.topic_bytes
+        assert pid is not None
+        return b"".join((head, pid.to_bytes(2, "big"), self.payload))
 
 
 @dataclass(slots=True)
@@ -108,7 +125,7 @@ class Session:
         m = d.message
         if d.qos == 0 and not d.retain:
             return m.qos0_packet()
-        return encode_publish(m.topic_bytes, m.payload, d.qos, d.retain, dup, pid)
+        return m.packet(d.qos, d.retain, dup, pid)
 
 
 class SubscriptionIndex:

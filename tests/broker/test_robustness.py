@@ -56,6 +56,8 @@ BAD_AFTER_CONNECT = {
     "subscribe-no-topics": b"\x82\x02\x00\x01",
     "puback-too-long": b"\x40\x03\x00\x01\x00",
     "pingreq-with-body": b"\xc0\x01\x00",
+    "puback-packet-id-0": b"\x40\x02\x00\x00",
+    "pubrel-bad-flags": b"\x60\x02\x00\x01",
     "reserved-type-0": b"\x00\x00",
     "reserved-type-15": b"\xf0\x00",
     "remaining-length-5-bytes": b"\x30\xff\xff\xff\xff\x01",
