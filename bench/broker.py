@@ -252,49 +252,62 @@ def main() -> int:
     ap.add_argument("--messages", type=int, default=20000, help="messages per publisher (QoS 0)")
     ap.add_argument("--publishers", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=8.0, help="latency run length")
+    ap.add_argument(
+        "--rounds", type=int, default=3, help="repeat each case, brokers interleaved; report medians"
+    )
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     if args.quick:
-        args.messages, args.seconds = 3000, 3.0
+        args.messages, args.seconds, args.rounds = 3000, 3.0, 1
     brokers = ["ferhal", "mosquitto"]
-    res: dict[tuple[str, str], tuple[float, ...]] = {}
+    cases = [(q, f) for q in (0, 1) for f in (1, 10)]
+    runs: dict[tuple[str, str], list[tuple[float, ...]]] = {}
     with tempfile.TemporaryDirectory() as td:
-        for name in brokers:
-            proc, port = start_broker(name, Path(td))
-            try:
-                for qos in (0, 1):
-                    for fanout in (1, 10):
-                        per_pub = args.messages if qos == 0 else args.messages // 4
-                        if fanout == 10:
-                            per_pub //= 5
-                        rate, frac = throughput(port, qos, fanout, args.publishers, per_pub)
-                        res[(name, f"qos{qos} fan-out {fanout}")] = (rate, frac)
+        started = {name: start_broker(name, Path(td)) for name in brokers}
+        try:
+            for rnd in range(args.rounds):
+                order = brokers if rnd % 2 == 0 else brokers[::-1]  # interleave against drift in machine load
+                for qos, fanout in cases:
+                    per_pub = args.messages if qos == 0 else args.messages // 4
+                    if fanout == 10:
+                        per_pub //= 5
+                    for name in order:
+                        rate, frac = throughput(started[name][1], qos, fanout, args.publishers, per_pub)
+                        runs.setdefault((name, f"qos{qos} fan-out {fanout}"), []).append((rate, frac))
                         print(
-                            f"{name:10s} QoS {qos} fan-out {fanout:2d}: {rate:9.0f} msg/s delivered "
-                            f"({frac:.1%} of sent)",
+                            f"round {rnd} {name:10s} QoS {qos} fan-out {fanout:2d}: {rate:9.0f} msg/s "
+                            f"delivered ({frac:.1%} of sent)",
                             flush=True,
                         )
-                p50, p99, n = latency(port, args.seconds)
-                res[(name, "latency")] = (p50, p99, n)
-                print(
-                    f"{name:10s} latency under 30 fps x 15 KB: p50 {p50:.2f} ms  p99 {p99:.2f} ms  (n={n})",
-                    flush=True,
-                )
-            finally:
+                for name in order:
+                    p50, p99, n = latency(started[name][1], args.seconds)
+                    runs.setdefault((name, "latency"), []).append((p50, p99, n))
+                    print(
+                        f"round {rnd} {name:10s} latency under 30 fps x 15 KB: p50 {p50:.2f} ms  "
+                        f"p99 {p99:.2f} ms  (n={n})",
+                        flush=True,
+                    )
+        finally:
+            for proc, _port in started.values():
                 proc.terminate()
                 proc.wait(10)
-    print("\n| case | ferhal-broker | mosquitto | ferhal / mosquitto |\n|---|---|---|---|")
-    for qos in (0, 1):
-        for fanout in (1, 10):
-            k = f"qos{qos} fan-out {fanout}"
-            f, m = res[("ferhal", k)], res[("mosquitto", k)]
-            print(
-                f"| throughput {k} (msg/s delivered) | {f[0]:.0f} ({f[1]:.0%}) | {m[0]:.0f} ({m[1]:.0%}) "
-                f"| {f[0] / m[0]:.2f} |"
-            )
-    f, m = res[("ferhal", "latency")], res[("mosquitto", "latency")]
-    print(f"| latency p50 (ms) | {f[0]:.2f} | {m[0]:.2f} | {f[0] / m[0]:.2f} |")
-    print(f"| latency p99 (ms) | {f[1]:.2f} | {m[1]:.2f} | {f[1] / m[1]:.2f} |")
+
+    def med(name: str, case: str, i: int) -> float:
+        return statistics.median(r[i] for r in runs[(name, case)])
+
+    print(f"\nmedians of {args.rounds} round(s); {args.publishers} publisher processes; payload {PAYLOAD} B")
+    print("| case | ferhal-broker | mosquitto | ferhal / mosquitto |\n|---|---|---|---|")
+    for qos, fanout in cases:
+        k = f"qos{qos} fan-out {fanout}"
+        f, m = med("ferhal", k, 0), med("mosquitto", k, 0)
+        lost = min(r[1] for name in brokers for r in runs[(name, k)])
+        print(
+            f"| msg/s delivered, QoS {qos}, fan-out {fanout} | {f:.0f} | {m:.0f} | {f / m:.2f} |"
+            + ("" if lost >= 1 else f" (min delivered {lost:.1%})")
+        )
+    for i, label in ((0, "p50"), (1, "p99")):
+        f, m = med("ferhal", "latency", i), med("mosquitto", "latency", i)
+        print(f"| latency {label} (ms), small msgs beside 30 fps x 15 KB | {f:.2f} | {m:.2f} | {f / m:.2f} |")
     return 0
 
 
