@@ -75,6 +75,12 @@ def client(cid: str) -> mqtt.Client:
     return c
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 # --- throughput -----------------------------------------------------------------------------------
 
 
@@ -145,8 +151,7 @@ def throughput(port: int, qos: int, fanout: int, publishers: int, per_pub: int) 
     topic = f"bench/{qos}/{fanout}/{time.monotonic_ns()}"
     expected = per_pub * publishers
     procs = [
-        ctx.Process(target=subscriber, args=(port, topic, qos, expected, ready, start, results))
-        for _ in range(fanout)
+        ctx.Process(target=subscriber, args=(port, topic, qos, expected, ready, start, results)) for _ in range(fanout)
     ]
     procs += [
         ctx.Process(target=publisher, args=(port, topic, qos, per_pub, ready, start, results))
@@ -231,9 +236,7 @@ def latency(port: int, seconds: float) -> tuple[float, float, int]:
     c.subscribe("bench/ping", 0)
     c.loop_start()
     time.sleep(0.3)
-    procs = [
-        ctx.Process(target=f, args=(port, seconds, ready, start)) for f in (frame_stream, frame_sink, pinger)
-    ]
+    procs = [ctx.Process(target=f, args=(port, seconds, ready, start)) for f in (frame_stream, frame_sink, pinger)]
     for p in procs:
         p.start()
     ready.wait()
@@ -252,9 +255,7 @@ def main() -> int:
     ap.add_argument("--messages", type=int, default=20000, help="messages per publisher (QoS 0)")
     ap.add_argument("--publishers", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=8.0, help="latency run length")
-    ap.add_argument(
-        "--rounds", type=int, default=3, help="repeat each case, brokers interleaved; report medians"
-    )
+    ap.add_argument("--rounds", type=int, default=3, help="repeat each case, brokers interleaved; report medians")
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     if args.quick:
@@ -272,11 +273,15 @@ def main() -> int:
                     if fanout == 10:
                         per_pub //= 5
                     for name in order:
-                        rate, frac = throughput(started[name][1], qos, fanout, args.publishers, per_pub)
-                        runs.setdefault((name, f"qos{qos} fan-out {fanout}"), []).append((rate, frac))
+                        proc, port = started[name]
+                        cpu0 = cpu_seconds(proc.pid)
+                        rate, frac = throughput(port, qos, fanout, args.publishers, per_pub)
+                        delivered = frac * per_pub * args.publishers * fanout
+                        us_per_msg = (cpu_seconds(proc.pid) - cpu0) / max(delivered, 1) * 1e6
+                        runs.setdefault((name, f"qos{qos} fan-out {fanout}"), []).append((rate, frac, us_per_msg))
                         print(
                             f"round {rnd} {name:10s} QoS {qos} fan-out {fanout:2d}: {rate:9.0f} msg/s "
-                            f"delivered ({frac:.1%} of sent)",
+                            f"delivered ({frac:.1%} of sent), broker CPU {us_per_msg:.1f} us/msg",
                             flush=True,
                         )
                 for name in order:
@@ -305,6 +310,10 @@ def main() -> int:
             f"| msg/s delivered, QoS {qos}, fan-out {fanout} | {f:.0f} | {m:.0f} | {f / m:.2f} |"
             + ("" if lost >= 1 else f" (min delivered {lost:.1%})")
         )
+    for qos, fanout in cases:
+        k = f"qos{qos} fan-out {fanout}"
+        f, m = med("ferhal", k, 2), med("mosquitto", k, 2)
+        print(f"| broker CPU per delivered msg (us), QoS {qos}, fan-out {fanout} | {f:.1f} | {m:.1f} | {f / m:.2f} |")
     for i, label in ((0, "p50"), (1, "p99")):
         f, m = med("ferhal", "latency", i), med("mosquitto", "latency", i)
         print(f"| latency {label} (ms), small msgs beside 30 fps x 15 KB | {f:.2f} | {m:.2f} | {f / m:.2f} |")
