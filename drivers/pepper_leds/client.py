@@ -1,0 +1,302 @@
+"""The thin I/O shell of the Pepper driver: ALLeds over libqi, with reconnect and colour restore."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import Counter
+from typing import Any
+from urllib.parse import urlsplit
+
+from ferhal.protocol.categories import Expression
+
+from ferhal.drivers import Driver
+from ferhal.errors import ConfigError, DriverError, FerhalError
+
+from .core import LedCall, LedConfig, LedPlanner
+
+log = logging.getLogger("ferhal.drivers.pepper_leds")
+
+#: protocol v1 status states (PROTOCOL.md): offline, online, fault
+OFFLINE, ONLINE, FAULT = 0, 1, 2
+NAOQI_PORT = 9559
+SERVICE = "ALLeds"
+
+
+def import_qi() -> Any:
+    """Import libqi's Python bindings, or say which extra brings them."""
+    try:
+        import qi
+    except ImportError as exc:
+        raise DriverError(
+            f"the Pepper driver needs libqi's Python bindings (package 'qi'), not installed ({exc}); "
+            "install them with: pip install 'ferhal[naoqi]'"
+        ) from exc
+    qi.logging.setLevel(qi.logging.ERROR)
+    return qi
+
+
+def normalise_url(url: str) -> str:
+    """``tcp://host:port``; a bare host gets ``tcp://`` and NAOqi's port 9559."""
+    if not isinstance(url, str) or not url.strip():
+        raise ConfigError(f"url: {url!r} is not a NAOqi URL: expected tcp://<robot-ip>:9559")
+    text = url.strip()
+    if "://" not in text:
+        text = "tcp://" + text
+    parts = urlsplit(text)
+    if parts.scheme != "tcp" or not parts.hostname or parts.path not in ("", "/") or parts.query:
+        raise ConfigError(f"url: {url!r} is not a NAOqi URL: expected tcp://<robot-ip>:9559")
+    try:
+        port = parts.port or NAOQI_PORT
+    except ValueError:
+        raise ConfigError(f"url: {url!r} has a bad port: expected tcp://<robot-ip>:9559") from None
+    host = f"[{parts.hostname}]" if ":" in parts.hostname else parts.hostname
+    return f"tcp://{host}:{port}"
+
+
+class _Link:
+    """One live connection: a qi session and its ALLeds proxy."""
+
+    def __init__(self, session: Any, leds: Any, groups: list[str]) -> None:
+        self.session = session
+        self.leds = leds
+        self.groups = groups
+        self.alive = True
+
+    def close(self) -> None:
+        self.alive = False
+        try:
+            self.session.close()
+        except Exception as exc:  # closing a dead session may complain; nothing to do about it
+            log.debug("closing qi session: %s", exc)
+
+
+class PepperLeds(Driver):
+    """Pepper's eye and shoulder LEDs over NAOqi: ``show(expression)`` fades them to the palette colour.
+
+    Thread-safe. ``show()`` never waits for a fade or for the robot; when the robot goes away a
+    background thread reconnects with exponential backoff and restores the colour it should show.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        config: LedConfig | None = None,
+        *,
+        timeout: float = 5.0,
+        backoff: tuple[float, float] = (0.1, 5.0),
+    ) -> None:
+        self._qi = import_qi()
+        self.url = normalise_url(url)
+        self.config = config if config is not None else LedConfig()
+        self.timeout = float(timeout)
+        self._backoff = (float(backoff[0]), float(backoff[1]))
+        self._send_lock = threading.Lock()  # orders whole shows/restores on the wire
+        self._state_lock = threading.Lock()  # guards the fields below; held only briefly
+        self._planner = LedPlanner(self.config)
+        self._desired: int | None = None
+        self._link: _Link | None = None
+        self._status: tuple[int, str] = (OFFLINE, "connecting")
+        self._closed = threading.Event()
+        self._lost = threading.Event()
+        #: counters: calls, call_errors, disconnects, reconnects, connect_failures
+        self.stats: Counter[str] = Counter()
+        link = self._connect()  # raises: an unreachable robot or unknown groups fail the open
+        with self._state_lock:
+            self._link = link
+            self._status = (ONLINE, f"connected to {self.url}")
+        self._thread = threading.Thread(target=self._reconnect_loop, name="pepper-reconnect", daemon=True)
+        self._thread.start()
+
+    # -- the Driver API ---------------------------------------------------------------------------
+
+    def show(self, expression: Expression | str | int) -> None:
+        """Fade the groups to ``expression``'s colour; returns at once (no wait for the fade)."""
+        colour = self.config.colour_for(Expression.parse(expression))
+        if self._closed.is_set():
+            raise DriverError(f"pepper driver for {self.url} is closed")
+        with self._send_lock:
+            with self._state_lock:
+                self._desired = colour
+                link = self._link
+                if link is None or not link.alive:
+                    return  # the reconnect thread restores the desired colour
+                calls = self._planner.plan_colour(colour)
+            self._issue(link, calls)
+
+    def close(self) -> None:
+        """Stop reconnecting and close the session; idempotent."""
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        self._lost.set()
+        self._thread.join(timeout=self.timeout + self._backoff[1] + 1.0)
+        with self._state_lock:
+            link, self._link = self._link, None
+            self._status = (OFFLINE, "closed")
+        if link is not None:
+            link.close()
+
+    @property
+    def status(self) -> tuple[int, str]:
+        """(state, detail): 1 online, 2 fault with the reason, 0 offline once closed."""
+        with self._state_lock:
+            return self._status
+
+    @property
+    def desired(self) -> int | None:
+        """The colour 0x00RRGGBB the LEDs should show (None before the first show)."""
+        with self._state_lock:
+            return self._desired
+
+    def wait_online(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for the link to be up; True if it is."""
+        deadline = threading.Event()
+        step = 0.02
+        waited = 0.0
+        while waited < timeout:
+            if self.status[0] == ONLINE:
+                return True
+            deadline.wait(step)
+            waited += step
+        return self.status[0] == ONLINE
+
+    # -- I/O --------------------------------------------------------------------------------------
+
+    def _wait(self, future: Any, what: str) -> Any:
+        """The value of a qi future within the timeout, or a DriverError naming ``what``."""
+        future.wait(int(self.timeout * 1000))
+        if not future.isFinished():
+            try:
+                future.cancel()
+            except Exception as exc:
+                log.debug("cancel %s: %s", what, exc)
+            raise DriverError(f"{what}: no answer from {self.url} within {self.timeout:g} s")
+        if future.hasError():
+            raise DriverError(f"{what}: {self.url}: {_first_line(future.error())}")
+        return future.value()
+
+    def _connect(self) -> _Link:
+        """Open a session, get ALLeds and check the groups; DriverError/ConfigError if not possible."""
+        session = self._qi.Session()
+        try:
+            self._wait(session.connect(self.url, _async=True), f"cannot connect to NAOqi at {self.url}")
+            leds = self._wait(session.service(SERVICE, _async=True), f"no {SERVICE} service")
+            groups = list(self._wait(leds.listGroups(_async=True), f"{SERVICE}.listGroups"))
+        except BaseException:
+            _close_quietly(session)
+            raise
+        unknown = [g for g in self.config.groups if g not in groups]
+        if unknown:
+            _close_quietly(session)
+            raise ConfigError(
+                f"groups: {', '.join(repr(g) for g in unknown)} not among the LED groups of {self.url} "
+                f"(listGroups: {', '.join(sorted(groups))})"
+            )
+        link = _Link(session, leds, groups)
+        session.disconnected.connect(lambda reason, link=link: self._on_disconnected(link, str(reason)))
+        if not session.isConnected():  # went away between connect and the signal hook
+            self._on_disconnected(link, "disconnected while connecting")
+        return link
+
+    def _issue(self, link: _Link, calls: list[LedCall]) -> None:
+        """Send ``calls`` asynchronously; a failure is logged and counted, never raised."""
+        for call in calls:
+            self.stats["calls"] += 1
+            try:
+                future = getattr(link.leds, call.method)(*call.args, _async=True)
+            except Exception as exc:
+                self._on_call_error(link, call, str(exc))
+                continue
+            future.addCallback(lambda f, call=call: self._on_done(link, call, f))
+
+    def _on_done(self, link: _Link, call: LedCall, future: Any) -> None:
+        if future.hasError():
+            self._on_call_error(link, call, _first_line(future.error()))
+
+    def _on_call_error(self, link: _Link, call: LedCall, reason: str) -> None:
+        self.stats["call_errors"] += 1
+        log.warning("ALLeds.%s%r failed: %s", call.method, call.args, reason)
+        connected = False
+        try:
+            connected = bool(link.session.isConnected())
+        except Exception as exc:
+            log.debug("isConnected: %s", exc)
+        if not connected:
+            self._on_disconnected(link, reason)
+        else:
+            with self._state_lock:
+                self._planner.forget()  # the robot refused it; let the next show try again
+
+    def _on_disconnected(self, link: _Link, reason: str) -> None:
+        """Called from qi's thread (or a failed call): mark the link dead and wake the reconnector."""
+        with self._state_lock:
+            if not link.alive or self._link is not link:
+                return
+            link.alive = False
+            self._planner.forget()
+            if not self._closed.is_set():
+                self._status = (FAULT, f"lost {self.url}: {reason}; reconnecting")
+        self.stats["disconnects"] += 1
+        log.warning("lost NAOqi at %s: %s", self.url, reason)
+        self._lost.set()
+
+    def _reconnect_loop(self) -> None:
+        """Background: wait for a lost link, then reconnect with exponential backoff and restore."""
+        while not self._closed.is_set():
+            self._lost.wait(timeout=1.0)
+            if self._closed.is_set():
+                return
+            with self._state_lock:
+                link = self._link
+                if link is not None and link.alive:
+                    self._lost.clear()
+                    continue
+            self._lost.clear()
+            if link is not None:
+                link.close()
+            self._reconnect()
+
+    def _reconnect(self) -> None:
+        delay = self._backoff[0]
+        while not self._closed.is_set():
+            try:
+                link = self._connect()
+            except FerhalError as exc:
+                self.stats["connect_failures"] += 1
+                with self._state_lock:
+                    if not self._closed.is_set():
+                        self._status = (FAULT, f"{exc}; retrying in {delay:.1f} s")
+                log.info("reconnect to %s failed: %s; retrying in %.1f s", self.url, exc, delay)
+                self._closed.wait(delay)
+                delay = min(delay * 2, self._backoff[1])
+                continue
+            with self._send_lock:
+                with self._state_lock:
+                    if self._closed.is_set():
+                        link.close()
+                        return
+                    self._link = link
+                    self._planner.forget()
+                    calls = self._planner.plan_colour(self._desired) if self._desired is not None else []
+                    self._status = (ONLINE, f"reconnected to {self.url}")
+                self.stats["reconnects"] += 1
+                log.info("reconnected to %s; restoring colour", self.url)
+                self._issue(link, calls)
+            return
+
+
+def _first_line(text: Any) -> str:
+    """qi error texts carry a Python traceback after the first line; keep the message."""
+    lines = [ln for ln in str(text).strip().splitlines() if ln.strip()]
+    return lines[0] if lines else str(text)
+
+
+def _close_quietly(session: Any) -> None:
+    try:
+        session.close()
+    except Exception as exc:
+        log.debug("closing qi session: %s", exc)
+
+
+__all__ = ["FAULT", "NAOQI_PORT", "OFFLINE", "ONLINE", "PepperLeds", "import_qi", "normalise_url"]
