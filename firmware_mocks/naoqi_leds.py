@@ -97,7 +97,7 @@ class _Completer:
 def _make_service_class(qi: Any) -> type:
     """The class libqi hosts: NAOqi's ALLeds methods, overloads bound by signature."""
 
-    @qi.multiThreaded()
+    @qi.singleThreaded()
     class ALLeds:
         def __init__(self, mock: NaoqiLedsMock) -> None:
             self._mock = mock
@@ -216,7 +216,8 @@ class NaoqiLedsMock:
                 session.close()
             except Exception as close_exc:
                 log.debug("close after failed start: %s", close_exc)
-            raise RuntimeError(f"cannot listen on tcp://{self.host}:{self.port}: {exc}") from exc
+            reason = str(exc).strip().splitlines()[-1].split(" [", 1)[0]  # "failed to listen ...: bind: ..."
+            raise RuntimeError(f"cannot listen on tcp://{self.host}:{self.port}: {reason}") from exc
         if self.port == 0:
             ports = [int(e.rsplit(":", 1)[1]) for e in session.endpoints() if e.startswith("tcp://")]
             self.port = ports[0]
@@ -359,7 +360,11 @@ class NaoqiLedsMock:
         if self.png_dir is None or self._completer is None:
             return
         target = self.png_dir / "pepper.png"
-        self._completer.at(due, lambda: self.save_png(target, at=due))
+
+        def draw() -> None:
+            self.save_png(target, at=due)
+
+        self._completer.at(due, draw)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -94,8 +94,8 @@ class Layout:
                 ring.append((int(angle), led))
             lay.groups[ears["side_group"].format(side=side)] = tuple(side_names)
 
-        for led, names in lay.leds.items():  # every physical LED is a group of its own channels
-            lay.groups.setdefault(led, names)
+        for led, channels in lay.leds.items():  # every physical LED is a group of its own channels
+            lay.groups.setdefault(led, channels)
         for group, members in doc["groups"].items():
             out: list[str] = []
             for member in members:
@@ -189,7 +189,8 @@ class LedModel:
         """Fade ``name`` to the colour over ``duration`` s (ears take its blue); returns when it ends."""
         actuators = self.actuators_of("fadeRGB", name)
         if isinstance(rgb, tuple):
-            channels = tuple(_check_unit("fadeRGB", n, v) for n, v in zip("rgb", rgb, strict=True))
+            r, g, b = (_check_unit("fadeRGB", n, v) for n, v in zip("rgb", rgb, strict=True))
+            channels = (r, g, b)
         else:
             channels = _split(int(rgb) & 0xFFFFFF)
         d = _check_duration("fadeRGB", duration)

@@ -173,7 +173,7 @@ class PepperLeds(Driver):
                 log.debug("cancel %s: %s", what, exc)
             raise DriverError(f"{what}: no answer from {self.url} within {self.timeout:g} s")
         if future.hasError():
-            raise DriverError(f"{what}: {self.url}: {_first_line(future.error())}")
+            raise DriverError(f"{what}: {_first_line(future.error())}")
         return future.value()
 
     def _connect(self) -> _Link:
@@ -181,8 +181,8 @@ class PepperLeds(Driver):
         session = self._qi.Session()
         try:
             self._wait(session.connect(self.url, _async=True), f"cannot connect to NAOqi at {self.url}")
-            leds = self._wait(session.service(SERVICE, _async=True), f"no {SERVICE} service")
-            groups = list(self._wait(leds.listGroups(_async=True), f"{SERVICE}.listGroups"))
+            leds = self._wait(session.service(SERVICE, _async=True), f"no {SERVICE} service at {self.url}")
+            groups = list(self._wait(leds.listGroups(_async=True), f"{SERVICE}.listGroups at {self.url}"))
         except BaseException:
             _close_quietly(session)
             raise
@@ -215,6 +215,9 @@ class PepperLeds(Driver):
             self._on_call_error(link, call, _first_line(future.error()))
 
     def _on_call_error(self, link: _Link, call: LedCall, reason: str) -> None:
+        if self._closed.is_set() or not link.alive:
+            log.debug("ALLeds.%s%r ended with the session: %s", call.method, call.args, reason)
+            return
         self.stats["call_errors"] += 1
         log.warning("ALLeds.%s%r failed: %s", call.method, call.args, reason)
         connected = False
