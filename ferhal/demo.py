@@ -119,16 +119,22 @@ class RobotView:
     history: list[Expression] = field(default_factory=list)
     decisions: int = 0
     last_decision: ExpressionMessage | None = None
-    latencies_ms: list[float] = field(default_factory=list)  # capture -> the device showing it
+    #: capture stamp -> the device receiving the command (last iCub byte, the fadeRGB call)
+    latencies_ms: list[float] = field(default_factory=list)
 
-    def device_shows(self, e: Expression | None, when_us: int) -> None:
+    def device_shows(self, e: Expression | None) -> bool:
+        """Note what the device shows now; True if it changed."""
         if e is None or e == self.shown:
-            return
+            return False
         self.shown = e
         if not self.history or self.history[-1] != e:
             self.history.append(e)
+        return True
+
+    def device_received(self, e: Expression | None, when_us: int) -> None:
+        """The device got the command for ``e`` at ``when_us``: measure from the capture stamp."""
         d = self.last_decision
-        if d is not None and d.category == e:
+        if e is not None and d is not None and d.category == e and when_us >= d.stamp:
             self.latencies_ms.append((when_us - d.stamp) / 1000)
 
 
@@ -148,6 +154,8 @@ class Monitor:
         self._colours = pepper_colours()
         self._lock = threading.Lock()
         self.snapshots: list[str] = []
+        self._pepper_calls = 0
+        self._icub_last: tuple[int, int, int] | None = None
         bus.subscribe("ferhal/expressions/+", self._on_expression)
         bus.subscribe("ferhal/status/#", self._on_status)
 
@@ -162,7 +170,7 @@ class Monitor:
                 v.last_decision = msg
             else:
                 self.model_msgs += 1
-                self.raw_seen[(msg.raw or msg.category).name.lower()] += 1
+                self.raw_seen[(msg.raw if msg.raw is not None else msg.category).name.lower()] += 1
 
     def _on_status(self, topic: str, msg: Any) -> None:
         if isinstance(msg, StatusMessage):
@@ -170,9 +178,19 @@ class Monitor:
             with self._lock:
                 self.status[node] = f"{msg.state.name.lower()}{': ' + msg.detail if msg.detail else ''}"
 
+    def icub_changed(self, mock: Any) -> None:
+        """The face-board mock's change callback, run by its reader thread right after the bytes arrive."""
+        st = mock.state
+        key = (st.left, st.right, st.mouth)
+        if key != self._icub_last:
+            self._icub_last = key
+            with self._lock:
+                self.views["icub"].device_received(self._faces.get(key), now_us())
+
     def poll(self) -> None:
         """Read what the devices show now; snapshot each newly shown expression's picture."""
-        now = now_us()
+        calls = self.pepper.calls_since(self._pepper_calls)
+        self._pepper_calls += len(calls)
         st = self.icub.state
         icub_e = self._faces.get((st.left, st.right, st.mouth))
         try:
@@ -180,11 +198,13 @@ class Monitor:
         except Exception:  # the mock refuses an unknown group only if its layout changed
             pepper_e = None
         with self._lock:
+            pv = self.views["pepper"]
+            for c in calls:
+                if (c.method == "fadeRGB" and c.error is None and len(c.args) == 3
+                        and isinstance(c.args[1], int) and c.args[0] != "ChestLeds"):
+                    pv.device_received(self._colours.get(c.args[1]), int(c.stamp * 1e6))
             for name, e in (("icub", icub_e), ("pepper", pepper_e)):
-                v = self.views[name]
-                before = v.shown
-                v.device_shows(e, now)
-                if e is not None and e != before:
+                if self.views[name].device_shows(e) and e is not None:
                     self._snapshot(name, e)
 
     def _snapshot(self, robot: str, e: Expression) -> None:
@@ -207,7 +227,7 @@ class Monitor:
             for v in self.views.values():
                 p50 = f"{statistics.median(v.latencies_ms):.0f} ms" if v.latencies_ms else "-"
                 hist = " → ".join(e.label for e in v.history[-6:])
-                shown = v.shown.label if v.shown else "-"
+                shown = v.shown.label if v.shown is not None else "-"
                 lines.append(f"{v.name:<8} {shown:<14} {v.decisions:>9} {p50:>12}  {hist}")
             lines += ["", f"model: {self.model_msgs} expressions; "
                       f"{self.status.get('s-1-fer1', 'starting')}"]
@@ -290,7 +310,14 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
     else:
         source = args.source
     tty = work / "ttyICUB"
-    icub_mock = IcubFaceMock(link=tty, on_change=lambda m: m.write_png(out / "icub-face.png")).start()
+    monitor: Monitor | None = None
+
+    def on_icub_change(mock: Any) -> None:
+        if monitor is not None:
+            monitor.icub_changed(mock)
+        mock.write_png(out / "icub-face.png")
+
+    icub_mock = IcubFaceMock(link=tty, on_change=on_icub_change).start()
     pepper_mock = NaoqiLedsMock(port=free_port(), png_dir=out)
     pepper_mock.start()
     broker_port = free_port()
@@ -328,20 +355,23 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
             elif not args.quiet and elapsed - last_line >= 1.0:
                 last_line = elapsed
                 v = monitor.views
-                say(f"{elapsed:5.1f} s  icub: {v['icub'].shown.label if v['icub'].shown else '-':<9} "
-                    f"pepper: {v['pepper'].shown.label if v['pepper'].shown else '-':<9} "
+                icub_now, pepper_now = (v[r].shown.label if v[r].shown is not None else "-" for r in ROBOTS)
+                say(f"{elapsed:5.1f} s  icub: {icub_now:<9} pepper: {pepper_now:<9} "
                     f"model: {monitor.model_msgs} expressions")
             stop.wait(0.1)
-        monitor.poll()
+        if monitor is not None:
+            monitor.poll()
         elapsed = time.monotonic() - started
     finally:
-        for r in reversed(runners):
-            r.stop()
         if bus is not None:
             bus.close()
+        for r in reversed(runners):
+            r.stop()
         pepper_mock.save_png(out / "pepper.png")
         pepper_mock.stop()
         icub_mock.close()
+    if monitor is None:
+        raise FerhalError("the demo stopped before the broker was up")
     summary = monitor.summary(elapsed)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     print(_summary_text(summary, out))

@@ -91,6 +91,17 @@ def child_args(comp: Component, broker: str, node: str, quiet: bool) -> list[str
     raise ConfigError(f"{comp.label}: {comp.kind} does not run as a child process")
 
 
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    """Ask Linux to SIGTERM this child when the runner dies, even by SIGKILL (no orphans)."""
+    try:
+        import ctypes
+        import signal as _signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(_signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except Exception:
+        pass
+
+
 def _accepts(host: str, port: int) -> bool:
     try:
         with socket.create_connection((host, port), timeout=0.5):
@@ -156,7 +167,8 @@ class NodeRunner:
         cmd = [sys.executable, "-m", "ferhal.topology.launch", ENTRY[child.comp.kind], *child.argv]
         log.debug("starting %s: %s", child.label, shlex.join(cmd))
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        child.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        child.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, env=env, start_new_session=True,
+                                      preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         child.started = time.monotonic()
 
     def _wait_ready(self, child: Child) -> None:
@@ -288,6 +300,17 @@ class NodeRunner:
                 svc.stop()
         for t in self.threads:
             t.join(timeout=2)
+        # our own bus goes before the children: one of them may be the broker
+        if self.bus is not None:
+            try:
+                self.bus.set_status(State.OFFLINE, "stopped")
+            except Exception as exc:
+                log.debug("offline status not sent: %s", exc)
+            self.bus.close()
+            self.bus = None
+        for b in self._extra_buses:
+            b.close()
+        self._extra_buses.clear()
         for child in reversed(self.children):
             if child.proc is not None and child.proc.poll() is None:
                 child.proc.terminate()
@@ -301,12 +324,3 @@ class NodeRunner:
                 log.warning("%s did not stop on SIGTERM; killing it", child.label)
                 child.proc.kill()
                 child.proc.wait(timeout=5)
-        if self.bus is not None:
-            try:
-                self.bus.set_status(State.OFFLINE, "stopped")
-            except Exception as exc:  # the broker may be one of our children, already gone
-                log.debug("offline status not sent: %s", exc)
-            self.bus.close()
-            self.bus = None
-        for b in self._extra_buses:
-            b.close()
