@@ -138,6 +138,13 @@ _REQUIRED: dict[Kind, tuple[tuple[int, str], ...]] = {
 _KINDS = {1: Kind.EXPRESSION, 2: Kind.FRAME, 3: Kind.STATUS}
 
 
+def _map_argument(buf: Any, end: int, ai: int) -> tuple[int, int]:
+    """The pair count of a top-level map head with additional info ``ai`` >= 24."""
+    from .cbor import _argument
+
+    return _argument(buf, 1, end, ai, 5)
+
+
 _NEEDS_WIRE_CHECK = frozenset({"f", "f8", "u8", "u4"})
 
 
@@ -158,25 +165,28 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
         raise ProtocolError("CBOR tag at offset 0 is not allowed: a message is an untagged map")
     if ib >> 5 != 5:
         raise ProtocolError(f"message must be a CBOR map, got major type {ib >> 5} (0x{ib:02x})")
-    if ib < 0xB8:  # a map of up to 23 pairs: read it here, saving a call per key
-        n, pos = ib & 0x1F, 1
-        if 2 * n > end - 1:
-            raise ProtocolError(f"map at offset 0 claims {n} pairs, more than the input holds")
-        m: dict[Any, Any] = {}
-        for _ in range(n):
-            if pos < end and buf[pos] < 0x18:
-                k = buf[pos]
-                pos += 1
-            else:
-                k, pos = parse_item(buf, pos, end, 1)
-                if type(k) is list or type(k) is dict:
-                    raise ProtocolError("map at offset 0 has a container as a key")
-            v, pos = parse_item(buf, pos, end, 1)
-            if k in m:
-                raise ProtocolError(f"map at offset 0 has duplicate key {k!r}")
-            m[k] = v
+    # Read the top-level map here (saving a call per key) and check each key's type before it
+    # goes into the dict: in Python True == 1 == 1.0, so a bool or float key must never reach it.
+    ai = ib & 0x1F
+    if ai < 24:
+        n, pos = ai, 1
     else:
-        m, pos = parse_item(buf, 0, end, 0)
+        n, pos = _map_argument(buf, end, ai)
+    if 2 * n > end - pos:
+        raise ProtocolError(f"map at offset 0 claims {n} pairs, more than the input holds")
+    m: dict[Any, Any] = {}
+    for _ in range(n):
+        if pos < end and buf[pos] < 0x18:
+            k = buf[pos]
+            pos += 1
+        else:
+            k, pos = parse_item(buf, pos, end, 1)
+            if type(k) is not int or k < 0:
+                raise ProtocolError(f"map key {_short(k)}: keys must be unsigned integers")
+        v, pos = parse_item(buf, pos, end, 1)
+        if k in m:
+            raise ProtocolError(f"map at offset 0 has duplicate key {k!r}")
+        m[k] = v
     if pos != end:
         raise ProtocolError(f"{end - pos} trailing byte(s) after the message at offset {pos}")
     kind = _KINDS.get(m.get(0))  # type: ignore[arg-type]
@@ -193,8 +203,6 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     for k, v in m.items():
         f = spec.get(k)
         if f is None:
-            if type(k) is not int or k < 0:
-                raise ProtocolError(f"map key {_short(k)}: keys must be unsigned integers")
             continue  # kind itself, or a key this decoder does not know: ignored
         attr, wt = f
         # uint, text and byte fields are type-checked by the message class; reals and arrays

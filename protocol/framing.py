@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import binascii
 import logging
 from collections import Counter
 from typing import Any
@@ -14,25 +15,13 @@ log = logging.getLogger(__name__)
 DEFAULT_MAX_MESSAGE = 4096
 
 
-def _crc_table() -> list[int]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return table
-
-
-_CRC_TABLE = _crc_table()
-
-
 def crc16(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor."""
-    t = _CRC_TABLE
-    for b in bytes(data):
-        crc = ((crc << 8) & 0xFFFF) ^ t[(crc >> 8) ^ b]
-    return crc
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor.
+
+    That is exactly what the standard library's ``binascii.crc_hqx`` computes with init 0xFFFF
+    (the C implementation, some 25x faster than a table in Python).
+    """
+    return binascii.crc_hqx(data, crc)
 
 
 def cobs_encode(data: bytes | bytearray | memoryview) -> bytes:
