@@ -414,11 +414,6 @@ static int skip_contents(reader *r, const item *it, int depth)
 
 #define NKNOWN 32
 
-typedef struct {
-    size_t keypos; /* offset of the key's head, for ordering */
-    size_t valpos; /* offset of the value's head */
-    uint8_t seen;
-} slot;
 
 /* Read one uint from a value head. */
 static int get_uint(const reader *r, size_t pos, uint64_t *v)
@@ -604,7 +599,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
 {
     reader r;
     item top, it;
-    slot slots[NKNOWN];
+    size_t valpos[NKNOWN]; /* offset of each known key's value; 0: absent (offset 0 is the map) */
     uint64_t i, npairs, kind;
     size_t first;
     int rc, odd_keys = 0;
@@ -625,7 +620,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
     if (rc)
         return rc;
     npairs = top.val;
-    memset(slots, 0, sizeof slots);
+    memset(valpos, 0, sizeof valpos);
 
     /* pass 1: well-formedness, duplicate keys, where the known keys are */
     first = r.pos;
@@ -646,11 +641,9 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
         if (it.major != 0u)
             odd_keys = 1; /* rejected in pass 2; until then they take part in duplicate checks */
         if (it.major == 0u && it.val < NKNOWN) {
-            if (slots[it.val].seen)
+            if (valpos[it.val])
                 return FERHAL_E_DUPLICATE_KEY;
-            slots[it.val].seen = 1;
-            slots[it.val].keypos = kpos;
-            slots[it.val].valpos = r.pos;
+            valpos[it.val] = r.pos;
         }
         if (kv.cls != K_OTHER && i > 0 && (odd_keys || it.major != 0u || it.val >= NKNOWN)) {
             reader r2;
@@ -686,14 +679,14 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
         return FERHAL_E_TRAILING;
 
     /* kind and required keys */
-    if (!slots[0].seen)
+    if (!valpos[0])
         return FERHAL_E_MISSING_KEY;
-    if (get_uint(&r, slots[0].valpos, &kind))
+    if (get_uint(&r, valpos[0], &kind))
         return FERHAL_E_WRONG_TYPE;
     if (kind < 1u || kind > 3u)
         return FERHAL_E_OUT_OF_RANGE;
     for (k = 0; k < NFIELDS; k++)
-        if (FIELDS[k].required && (FIELDS[k].kind == 0u || FIELDS[k].kind == kind) && !slots[FIELDS[k].key].seen)
+        if (FIELDS[k].required && (FIELDS[k].kind == 0u || FIELDS[k].kind == kind) && !valpos[FIELDS[k].key])
             return FERHAL_E_MISSING_KEY;
 
     /* pass 2, in wire order: key types and the CBOR types of known keys */
@@ -729,35 +722,35 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
         reader c;
         c.p = buf;
         c.end = len;
-        c.pos = slots[3].valpos;
+        c.pos = valpos[3];
         (void)read_head(&c, &it, 1);
         m->source = (const char *)(buf + it.payload);
         m->source_len = (size_t)it.val;
         if (!source_ok(buf + it.payload, m->source_len))
             return FERHAL_E_OUT_OF_RANGE;
-        (void)get_uint(&r, slots[1].valpos, &v);
+        (void)get_uint(&r, valpos[1], &v);
         if (v > UINT32_MAX)
             return FERHAL_E_OUT_OF_RANGE;
         m->seq = (uint32_t)v;
-        (void)get_uint(&r, slots[2].valpos, &m->stamp);
+        (void)get_uint(&r, valpos[2], &m->stamp);
 
         if (kind == FERHAL_KIND_EXPRESSION) {
             ferhal_expression *e = &m->u.expr;
             uint16_t h;
-            (void)get_uint(&r, slots[10].valpos, &v);
+            (void)get_uint(&r, valpos[10], &v);
             if (v > 7u)
                 return FERHAL_E_OUT_OF_RANGE;
             e->category = (uint8_t)v;
-            if (slots[11].seen) {
-                c.pos = slots[11].valpos;
+            if (valpos[11]) {
+                c.pos = valpos[11];
                 (void)read_head(&c, &it, 1);
                 if ((rc = half_of_item(&it, &h, 0)) != 0)
                     return rc;
                 e->confidence = ferhal_half_to_float(h);
                 e->present |= FERHAL_HAS_CONFIDENCE;
             }
-            if (slots[12].seen) {
-                c.pos = slots[12].valpos;
+            if (valpos[12]) {
+                c.pos = valpos[12];
                 (void)read_head(&c, &it, 1);
                 for (k = 0; k < 8u; k++) {
                     (void)read_head(&c, &it, 2);
@@ -765,8 +758,8 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 }
                 e->present |= FERHAL_HAS_VOTES;
             }
-            if (slots[13].seen) {
-                c.pos = slots[13].valpos;
+            if (valpos[13]) {
+                c.pos = valpos[13];
                 (void)read_head(&c, &it, 1);
                 for (k = 0; k < 8u; k++) {
                     (void)read_head(&c, &it, 2);
@@ -776,24 +769,24 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 }
                 e->present |= FERHAL_HAS_SCORES;
             }
-            if (slots[14].seen) {
-                c.pos = slots[14].valpos;
+            if (valpos[14]) {
+                c.pos = valpos[14];
                 (void)read_head(&c, &it, 1);
                 if ((rc = half_of_item(&it, &h, 1)) != 0)
                     return rc;
                 e->valence = ferhal_half_to_float(h);
                 e->present |= FERHAL_HAS_VALENCE;
             }
-            if (slots[15].seen) {
-                c.pos = slots[15].valpos;
+            if (valpos[15]) {
+                c.pos = valpos[15];
                 (void)read_head(&c, &it, 1);
                 if ((rc = half_of_item(&it, &h, 0)) != 0)
                     return rc;
                 e->arousal = ferhal_half_to_float(h);
                 e->present |= FERHAL_HAS_AROUSAL;
             }
-            if (slots[16].seen) {
-                c.pos = slots[16].valpos;
+            if (valpos[16]) {
+                c.pos = valpos[16];
                 (void)read_head(&c, &it, 1);
                 for (k = 0; k < 4u; k++) {
                     (void)read_head(&c, &it, 2);
@@ -801,12 +794,12 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 }
                 e->present |= FERHAL_HAS_FACE;
             }
-            if (slots[17].seen) {
-                (void)get_uint(&r, slots[17].valpos, &e->frame);
+            if (valpos[17]) {
+                (void)get_uint(&r, valpos[17], &e->frame);
                 e->present |= FERHAL_HAS_FRAME;
             }
-            if (slots[18].seen) {
-                (void)get_uint(&r, slots[18].valpos, &v);
+            if (valpos[18]) {
+                (void)get_uint(&r, valpos[18], &v);
                 if (v > 7u)
                     return FERHAL_E_OUT_OF_RANGE;
                 e->raw = (uint8_t)v;
@@ -815,30 +808,30 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
         } else if (kind == FERHAL_KIND_FRAME) {
             ferhal_frame *f = &m->u.frame;
             uint64_t w = 0, hgt = 0, enc = 0;
-            (void)get_uint(&r, slots[20].valpos, &w);
+            (void)get_uint(&r, valpos[20], &w);
             if (w < 1u || w > FERHAL_MAX_DIMENSION)
                 return FERHAL_E_OUT_OF_RANGE;
-            (void)get_uint(&r, slots[21].valpos, &hgt);
+            (void)get_uint(&r, valpos[21], &hgt);
             if (hgt < 1u || hgt > FERHAL_MAX_DIMENSION)
                 return FERHAL_E_OUT_OF_RANGE;
-            (void)get_uint(&r, slots[22].valpos, &enc);
+            (void)get_uint(&r, valpos[22], &enc);
             if (enc > 4u)
                 return FERHAL_E_OUT_OF_RANGE;
             f->width = (uint16_t)w;
             f->height = (uint16_t)hgt;
             f->encoding = (uint8_t)enc;
-            c.pos = slots[23].valpos;
+            c.pos = valpos[23];
             (void)read_head(&c, &it, 1);
             f->data = buf + it.payload;
             f->data_len = (size_t)it.val;
         } else {
             ferhal_status *s = &m->u.status;
-            (void)get_uint(&r, slots[30].valpos, &v);
+            (void)get_uint(&r, valpos[30], &v);
             if (v > 2u)
                 return FERHAL_E_OUT_OF_RANGE;
             s->state = (uint8_t)v;
-            if (slots[31].seen) {
-                c.pos = slots[31].valpos;
+            if (valpos[31]) {
+                c.pos = valpos[31];
                 (void)read_head(&c, &it, 1);
                 s->has_detail = 1;
                 s->detail = (const char *)(buf + it.payload);

@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, Kind, StatusMessage
 
 C_DIR = Path(str(files("ferhal.protocol") / "c"))

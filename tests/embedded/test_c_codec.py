@@ -5,9 +5,8 @@ from __future__ import annotations
 import struct
 
 import pytest
-from ferhal.protocol.testvectors import from_plain, load
-
 from ferhal.protocol import Deframer, decode, encode, frame
+from ferhal.protocol.testvectors import from_plain, load
 
 VALID = load("valid.json")
 ACCEPTED = load("accepted.json")
@@ -54,7 +53,8 @@ def test_encoder_refuses_what_the_spec_forbids(driver, to_fields) -> None:
     assert driver.ask(base + " category=8").startswith("err ")  # missing E prefix: not a command
     assert driver.ask("E " + base + " category=8") == "err out-of-range"
     assert driver.ask("E " + base + " category=1 confidence=" + struct.pack(">f", 1.0001).hex()) == "err out-of-range"
-    assert driver.ask("E " + base + " category=1 valence=" + struct.pack(">f", float("nan")).hex()) == "err out-of-range"
+    nan = struct.pack(">f", float("nan")).hex()
+    assert driver.ask("E " + base + " category=1 valence=" + nan) == "err out-of-range"
     assert driver.ask("E kind=1 seq=1 stamp=2 source=" + b"ESR".hex() + " category=1") == "err out-of-range"
     assert driver.ask("E kind=2 seq=1 stamp=2 source=6161 width=2 height=2 encoding=4 data=00") == "err bad-raw-size"
     assert driver.ask("E kind=3 seq=1 stamp=2 source=6161 state=1 detail=" + "78" * 257) == "err out-of-range"
@@ -122,3 +122,11 @@ def test_encode_matches_python_for_a_large_frame(driver, to_fields) -> None:
     assert driver.ask("E " + to_fields(msg, floats="f32")) == "ok " + encode(msg).hex()
     assert driver.ask("EF " + to_fields(msg, floats="f32")) == "ok " + frame(msg).hex()
     assert driver.ask("D " + encode(msg).hex()) == "ok " + to_fields(msg)
+
+
+def test_map_keys_must_be_unsigned_integers(driver) -> None:
+    """PROTOCOL.md: a map with unsigned-integer keys. true or 1.0 in place of the key 1 is refused
+    (the Python codec accepts these, because Python equates True and 1.0 with 1: reported)."""
+    assert driver.ask("D a50001f50702000364657372390a01") == "err missing-key"
+    assert driver.ask("D a50001f93c000702000364657372390a01") == "err missing-key"
+    assert driver.ask("D a600010107f93c000702000364657372390a01") == "err duplicate-key"
