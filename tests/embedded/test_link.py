@@ -1,0 +1,189 @@
+"""ferhal-link: the bridge core against the LED-board mock (pty and CAN), and end to end over a broker."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+from ferhal.protocol import ExpressionMessage, State, StatusMessage, frame
+
+import ferhal
+from ferhal import Expression
+from ferhal.link import CanDevice, LinkBridge, LinkRunner, SerialDevice
+
+
+def _start_board(*args: str) -> tuple[subprocess.Popen[str], str]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ferhal.firmware_mocks.cli", "led-board", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    assert proc.stdout is not None
+    path = proc.stdout.readline().strip()
+    assert path, proc.stderr.read() if proc.stderr else ""
+    return proc, path
+
+
+def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM) -> int:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        return proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
+
+
+class Recorder:
+    """A publish callable that keeps what it was given."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, object, bool]] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, topic: str, msg: object, retain: bool) -> None:
+        with self.lock:
+            self.items.append((topic, msg, retain))
+
+    def statuses(self) -> list[StatusMessage]:
+        with self.lock:
+            return [m for _, m, _ in self.items if isinstance(m, StatusMessage)]
+
+
+def expr(category: Expression, seq: int = 0) -> ExpressionMessage:
+    return ExpressionMessage(category=category, source="esr9", seq=seq, stamp=1)
+
+
+def test_bridge_to_a_pty_board_survives_the_board_going_away(tmp_path: Path, wait_for) -> None:
+    """Via a symlink (a stable device path, as udev gives), the board is killed and replaced."""
+    link_path = tmp_path / "ttyBOARD"
+    board, pty = _start_board("--name", "board", "--heartbeat", "0.2")
+    os.symlink(pty, link_path)
+    rec = Recorder()
+    bridge = LinkBridge("board", rec)
+    stop = threading.Event()
+    runner = LinkRunner(bridge, lambda: SerialDevice(str(link_path), 115200), stop, backoff_min=0.05,
+                        backoff_max=0.2)
+    thread = threading.Thread(target=runner.run, daemon=True)
+    thread.start()
+    try:
+        wait_for(lambda: any("showing off" in (m.detail or "") for m in rec.statuses()), what="first status")
+        assert all(t == "ferhal/status/board" and retain for t, _, retain in rec.items)
+        assert bridge.deliver(expr(Expression.SURPRISE))
+        wait_for(lambda: any("showing surprise" in (m.detail or "") for m in rec.statuses()), what="surprise")
+
+        assert _stop(board, signal.SIGKILL) != 0  # the board vanishes without a goodbye
+        wait_for(lambda: any(m.state is State.OFFLINE and "link lost" in (m.detail or "")
+                             for m in rec.statuses()), what="offline status on behalf of the board")
+        assert not bridge.deliver(expr(Expression.SAD))  # nobody to deliver to: counted
+        assert bridge.counts["down_dropped"] >= 1
+
+        board, pty = _start_board("--name", "board", "--heartbeat", "0.2")
+        os.unlink(link_path)
+        os.symlink(pty, link_path)
+        wait_for(lambda: runner.opens >= 2, what="reopen")
+        n = len(rec.statuses())
+        wait_for(lambda: len(rec.statuses()) > n, what="status from the new board")
+        wait_for(lambda: bridge.deliver(expr(Expression.FEAR)) and any(
+            "showing fear" in (m.detail or "") for m in rec.statuses()[n:]), what="fear on the new board")
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        _stop(board)
+    assert not thread.is_alive()
+
+
+def test_serial_device_counts_bad_frames_and_keeps_the_next() -> None:
+    master, slave = os.openpty()
+    import tty
+
+    tty.setraw(slave)
+    dev = SerialDevice(os.ttyname(slave), 115200)
+    try:
+        good = StatusMessage(state=State.FAULT, detail="x", source="dev", seq=1, stamp=2)
+        bad = bytearray(frame(good))
+        bad[2] ^= 0xFF
+        os.write(master, bytes(bad) + b"\x07junk\x00" + frame(good))
+        got: list[object] = []
+        deadline = time.monotonic() + 5
+        while not got and time.monotonic() < deadline:
+            got += dev.recv(0.1)
+        assert got == [good]
+        assert dev.dropped == 2
+    finally:
+        dev.close()
+        os.close(master)
+        os.close(slave)
+
+
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_bridge_to_a_can_board(fd: bool, wait_for) -> None:
+    from ferhal.firmware_mocks import led_board
+
+    channel = f"link-{uuid.uuid4().hex[:8]}"
+    transport = led_board.CanTransport("virtual", channel, 0x7E0, 0x7E8, False, fd)
+    board_stop = threading.Event()
+    board = threading.Thread(target=led_board.run, args=(led_board.LedBoard(name="canb"), transport, board_stop, 0.2),
+                             daemon=True)
+    board.start()
+    rec = Recorder()
+    bridge = LinkBridge("canb", rec)
+    stop = threading.Event()
+    runner = LinkRunner(bridge, lambda: CanDevice(interface="virtual", channel=channel, rx_id=0x7E8, tx_id=0x7E0,
+                                                  fd=fd), stop)
+    thread = threading.Thread(target=runner.run, daemon=True)
+    thread.start()
+    try:
+        wait_for(lambda: bridge.device is not None and rec.statuses(), what="CAN board status")
+        assert bridge.deliver(expr(Expression.DISGUST))
+        wait_for(lambda: any("showing disgust #32cd32" in (m.detail or "") for m in rec.statuses()), what="disgust")
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        board_stop.set()
+        board.join(timeout=10)
+        transport.close()
+
+
+def test_ferhal_link_end_to_end_over_a_broker(broker, closing, wait_for) -> None:
+    """ferhal-link as a process between a pty board and the broker; the test speaks only to the bus."""
+    board, pty = _start_board("--name", "led1", "--heartbeat", "0.3")
+    link = subprocess.Popen([sys.executable, "-m", "ferhal.link", "--serial", pty, "--name", "led1",
+                             "--broker", broker.url, "-v"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        bus = closing(ferhal.connect(broker.url, node="e2e-test"))
+        seen: list[StatusMessage] = []
+        bus.subscribe("ferhal/status/led1", lambda _t, m: seen.append(m))
+        wait_for(lambda: any(m.source == "led1" and m.state is State.ONLINE for m in seen), what="board online")
+        wait_for(lambda: bus.publish("ferhal/expressions/led1", expr(Expression.HAPPY)) and any(
+            "showing happy #ffd700" in (m.detail or "") for m in seen), what="happy via the bus")
+        link_status: list[StatusMessage] = []
+        bus.subscribe("ferhal/status/led1-link", lambda _t, m: link_status.append(m))
+        wait_for(lambda: any(m.state is State.ONLINE for m in link_status), what="the link's own status")
+        assert _stop(link) == 0
+        wait_for(lambda: any(m.state is State.OFFLINE and "stopped" in (m.detail or "") for m in seen),
+                 what="the board's offline status at link stop")
+        # retained: a late subscriber still learns the board is offline
+        late = closing(ferhal.connect(broker.url, node="late"))
+        got: list[StatusMessage] = []
+        late.subscribe("ferhal/status/led1", lambda _t, m: got.append(m))
+        wait_for(lambda: got, what="retained status")
+        assert got[-1].state is State.OFFLINE
+    finally:
+        _stop(link)
+        _stop(board)
+
+
+def test_ferhal_link_refuses_bad_arguments() -> None:
+    proc = subprocess.run([sys.executable, "-m", "ferhal.link", "--serial", "loop://", "--name", "Bad Name"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 1 and "Bad Name" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    proc = subprocess.run([sys.executable, "-m", "ferhal.link", "--name", "x"], capture_output=True, text=True,
+                          timeout=30)
+    assert proc.returncode == 2  # argparse: --serial or --can-channel is required
