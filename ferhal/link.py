@@ -308,7 +308,11 @@ def main(argv: list[str] | None = None) -> int:
         bridge = LinkBridge(name, lambda t, m, retain: bus.publish(t, m, qos=1 if retain else 0, retain=retain),
                             up_topic=up_topic)
         runner = LinkRunner(bridge, open_device, stop, backoff_max=args.backoff_max)
-        bus.subscribe(topic, lambda _t, m: bridge.deliver(m))
+
+        def to_device(_topic: str, msg: Message) -> None:
+            bridge.deliver(msg)
+
+        bus.subscribe(topic, to_device)
         bus.set_status(State.ONLINE, f"bridging {args.serial or args.can_channel} for {name}")
         log.info("%s: %s <-> %s / %s", PROG, args.serial or args.can_channel, topic, bridge.status_topic)
         runner.run()

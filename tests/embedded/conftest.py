@@ -162,3 +162,10 @@ def fields(msg: Any, *, floats: str = "half") -> str:
 @pytest.fixture()
 def to_fields() -> Any:
     return fields
+
+
+@pytest.fixture()
+def c_compile() -> Any:
+    """build(out, sources, extra) for a test's own C program; SANITIZE is the sanitizer flag list."""
+    build.SANITIZE = SANITIZE  # type: ignore[attr-defined]
+    return build

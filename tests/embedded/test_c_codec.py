@@ -130,3 +130,11 @@ def test_map_keys_must_be_unsigned_integers(driver) -> None:
     assert driver.ask("D a50001f50702000364657372390a01") == "err missing-key"
     assert driver.ask("D a50001f93c000702000364657372390a01") == "err missing-key"
     assert driver.ask("D a600010107f93c000702000364657372390a01") == "err duplicate-key"
+
+
+def test_readme_example_builds_and_runs(tmp_path, c_compile) -> None:
+    """protocol/c/tests/example.c (the README's example) under the strict flags and the sanitizers."""
+    import subprocess
+
+    exe = c_compile(tmp_path / "example", ["ferhal_proto.c", "tests/example.c"], c_compile.SANITIZE)
+    assert subprocess.run([str(exe)], timeout=30).returncode == 0
