@@ -138,3 +138,99 @@ def test_readme_example_builds_and_runs(tmp_path, c_compile) -> None:
 
     exe = c_compile(tmp_path / "example", ["ferhal_proto.c", "tests/example.c"], c_compile.SANITIZE)
     assert subprocess.run([str(exe)], timeout=30).returncode == 0
+
+
+@pytest.mark.parametrize("size", [250, 251, 252, 253, 254, 255, 508, 509, 1000, 4000])
+def test_long_zero_free_frames_cross_the_deframer(driver, to_fields, size) -> None:
+    """COBS groups of 254 bytes (code 0xFF, no implied zero) around every boundary, in C and Python."""
+    from ferhal.protocol import Encoding, FrameMessage
+
+    msg = FrameMessage(width=1, height=1, encoding=Encoding.JPEG, data=bytes(i % 255 + 1 for i in range(size)),
+                       source="cam0", seq=300, stamp=70000)
+    stream = frame(msg) * 2
+    assert Deframer().feed(stream) == [msg, msg]
+    assert driver.ask("EF " + to_fields(msg, floats="f32")) == "ok " + frame(msg).hex()
+    for chunk in (0, 13):
+        lines = driver.stream(f"S {chunk} 4098 {stream.hex()}")
+        assert lines[:-1] == ["msg " + to_fields(msg)] * 2 and "dropped=0" in lines[-1]
+
+
+UTF8_CASES = [
+    "c328", "c0af", "c1bf", "e08080", "e09fbf", "eda080", "edbfbf", "ed9fbf", "efbfbf", "f0808080",
+    "f08fbfbf", "f0908080", "f48fbfbf", "f4908080", "f5808080", "ff", "80", "e282", "e282ac", "f09f9880",
+    "f09f98", "c2a0", "7f", "00", "e2ac82",
+]
+
+
+@pytest.mark.parametrize("text", UTF8_CASES)
+def test_utf8_edge_cases_get_pythons_verdict(driver, text) -> None:
+    """Overlongs, surrogates, beyond U+10FFFF, truncated sequences: C rejects exactly what Python rejects."""
+    from ferhal.protocol import ProtocolError, decode
+
+    t = bytes.fromhex(text)
+    head = bytes([0x60 + len(t)])
+    base = bytes.fromhex("a600030100020003646e6f6465181e01181f")  # status, detail = <text>
+    data = base + head + t
+    try:
+        decode(data)
+        want = "ok"
+    except ProtocolError:
+        want = "err"
+    assert driver.ask("D " + data.hex()).split()[0] == want
+    # the same text under an unknown key, which is skipped but must still be valid UTF-8
+    data2 = bytes.fromhex("a600030100020003646e6f6465181e011840") + head + t
+    try:
+        decode(data2)
+        want2 = "ok"
+    except ProtocolError:
+        want2 = "err"
+    assert driver.ask("D " + data2.hex()).split()[0] == want2
+
+
+def _py_verdict(data: bytes) -> str:
+    from ferhal.protocol import ProtocolError, decode
+
+    try:
+        decode(data)
+    except ProtocolError:
+        return "err"
+    return "ok"
+
+
+EXPR = "a6000101070200036465737239"  # {0: 1, 1: 7, 2: 0, 3: "esr9", ...} with two more pairs to come
+EDGE_CASES = {
+    # nested maps under an unknown key (64): duplicate keys by value, as the Python codec sees them
+    "nested-dup-int": "0a011840a2010001 00",
+    "nested-dup-int-nonshortest": "0a011840a20100180100",
+    "nested-int-float-equal": "0a011840a20100f93c0000",
+    "nested-true-one": "0a011840a2f5000100",
+    "nested-false-negzero": "0a011840a2f400f9800000",
+    "nested-null-undefined": "0a011840a2f600f700",
+    "nested-dup-text": "0a011840a261610061610000"[:-2],
+    "nested-dup-bytes": "0a011840a241000041000000"[:-2],
+    "nested-text-vs-bytes": "0a011840a26161004161" + "00",
+    "nested-nan-nan": "0a011840a2f97e0000f97e0000",
+    "nested-neg-one-vs-zero": "0a011840a220000000",
+    "nested-half-single-same": "0a011840a2f93e0000fa3fc0000000",
+    "nested-double-two-to-64": "0a011840a2fb43f0000000000000001bffffffffffffffff00",
+    "nested-minus-two-to-64": "0a011840a2fbc3f0000000000000003bffffffffffffffff00",
+    # reals just outside their range before rounding (they would round into it)
+    "confidence-double-1+ulp": "0a010bfb3ff0000000000001",
+    "confidence-single-1+ulp": "0a010bfa3f800001",
+    "valence-double-minus-1-ulp": "0a010efbbff0000000000001",
+    "arousal-double-tiny-negative": "0a010ffb8000000000000001",
+    "confidence-double-tiny": "0a010bfb0000000000000001",
+    "confidence-negative-zero": "0a010bf98000",
+    # simple values
+    "simple-31-two-byte": "0a011840f81f",
+    "simple-32-two-byte": "0a011840f820",
+    "simple-19": "0a011840f3",
+    "reserved-ai-28": "0a011840fc",
+    "float-key-top": "0a01f93c0000",
+}
+
+
+@pytest.mark.parametrize("name", list(EDGE_CASES))
+def test_edge_cases_get_pythons_verdict(driver, name) -> None:
+    data = bytes.fromhex(EXPR + EDGE_CASES[name].replace(" ", ""))
+    assert driver.ask("D " + data.hex()).split()[0] == _py_verdict(data), name
