@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import logging
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -194,8 +195,14 @@ class LinkRunner:
         backoff_min: float = 0.2,
         backoff_max: float = 10.0,
         poll: float = 0.2,
+        on_state: Callable[[int, str], Any] | None = None,
+        report_every: float = 1.0,
     ) -> None:
         self.bridge = bridge
+        self.on_state = on_state
+        self.report_every = report_every
+        self._reported: tuple[int, str] | None = None
+        self._reported_at = 0.0
         self.open_device = open_device
         self.stop = stop
         self.backoff_min = backoff_min
@@ -215,6 +222,7 @@ class LinkRunner:
                 if not lost_reported:
                     log.warning("device %s unavailable: %s (retrying)", self.bridge.name, exc)
                     self.bridge.device_lost(str(exc))
+                    self._report(State.FAULT, f"device unavailable: {exc}", force=True)
                     lost_reported = True
                 self.stop.wait(delay)
                 delay = min(delay * 2, self.backoff_max)
@@ -222,6 +230,7 @@ class LinkRunner:
             self.opens += 1
             log.info("device %s connected on %s", self.bridge.name, device.where)
             self.bridge.attach(device)
+            self._report(State.ONLINE, f"connected to {device.where}", force=True)
             reason = self._pump(device)
             self.bridge.attach(None)
             self.dropped += device.dropped
@@ -230,9 +239,24 @@ class LinkRunner:
                 break  # stopped
             log.warning("device %s lost on %s: %s", self.bridge.name, device.where, reason)
             self.bridge.device_lost(reason)
+            self._report(State.FAULT, f"device lost: {reason}", force=True)
             lost_reported = True
             delay = self.backoff_min
             self.stop.wait(delay)
+
+    def _report(self, state: int, what: str, *, force: bool = False, device: DeviceLink | None = None) -> None:
+        """Tell on_state (the link's own bus status) what is going on, with the bad-frame count."""
+        if self.on_state is None:
+            return
+        total = self.dropped + (device.dropped if device is not None else 0)
+        now = (int(state), f"{what}; bad frames {total}"[:256])
+        if now == self._reported or (not force and time.monotonic() - self._reported_at < self.report_every):
+            return
+        self._reported, self._reported_at = now, time.monotonic()
+        try:
+            self.on_state(*now)
+        except FerhalError as exc:
+            log.error("cannot report link state %r: %s", now, exc)
 
     def _pump(self, device: DeviceLink) -> str | None:
         while not self.stop.is_set():
@@ -240,6 +264,7 @@ class LinkRunner:
                 msgs = device.recv(self.poll)
             except FerhalError as exc:
                 return str(exc)
+            self._report(State.ONLINE, f"connected to {device.where}", device=device)
             for msg in msgs:
                 try:
                     self.bridge.from_device(msg)
@@ -307,13 +332,12 @@ def main(argv: list[str] | None = None) -> int:
     with bus, stop_on_signals() as stop:
         bridge = LinkBridge(name, lambda t, m, retain: bus.publish(t, m, qos=1 if retain else 0, retain=retain),
                             up_topic=up_topic)
-        runner = LinkRunner(bridge, open_device, stop, backoff_max=args.backoff_max)
+        runner = LinkRunner(bridge, open_device, stop, backoff_max=args.backoff_max, on_state=bus.set_status)
 
         def to_device(_topic: str, msg: Message) -> None:
             bridge.deliver(msg)
 
         bus.subscribe(topic, to_device)
-        bus.set_status(State.ONLINE, f"bridging {args.serial or args.can_channel} for {name}")
         log.info("%s: %s <-> %s / %s", PROG, args.serial or args.can_channel, topic, bridge.status_topic)
         runner.run()
         bridge.device_lost("ferhal-link stopped")

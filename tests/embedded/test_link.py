@@ -187,3 +187,53 @@ def test_ferhal_link_refuses_bad_arguments() -> None:
     proc = subprocess.run([sys.executable, "-m", "ferhal.link", "--name", "x"], capture_output=True, text=True,
                           timeout=30)
     assert proc.returncode == 2  # argparse: --serial or --can-channel is required
+
+
+def test_ferhal_link_counts_bad_frames_and_routes_by_kind(broker, closing, wait_for) -> None:
+    """The test is the device (the master side of a pty): garbage and messages up, expressions down."""
+    import tty
+
+    from ferhal.protocol import Deframer
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    link = subprocess.Popen([sys.executable, "-m", "ferhal.link", "--serial", path, "--name", "dev",
+                             "--broker", broker.url], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        bus = closing(ferhal.connect(broker.url, node="e2e-dev"))
+        got: list[tuple[str, object]] = []
+        bus.subscribe("ferhal/#", lambda t, m: got.append((t, m)))
+        wait_for(lambda: any(t == "ferhal/status/dev-link" and m.state is State.ONLINE for t, m in got),
+                 what="link online")
+        status = StatusMessage(state=State.ONLINE, detail="hello", source="dev", seq=1, stamp=2)
+        up = expr(Expression.SAD, 5)
+        bad = bytearray(frame(status))
+        bad[4] ^= 0x01
+        burst = b"\x09not cobs\x00" + bytes(bad) + frame(status) + frame(up)
+        reference = Deframer()
+        assert reference.feed(burst) == [status, up]
+        os.write(master, burst)
+        wait_for(lambda: ("ferhal/status/dev", status) in got, what="device status on its topic")
+        wait_for(lambda: ("ferhal/devices/dev", up) in got, what="device expression on the up topic")
+        bad_frames = f"bad frames {reference.dropped}"
+        wait_for(lambda: any(t == "ferhal/status/dev-link" and bad_frames in (m.detail or "") for t, m in got),
+                 what="bad frames counted in the link's status")
+        down = expr(Expression.HAPPY, 9)
+        d = Deframer()
+        received: list[object] = []
+
+        def device_got_it() -> bool:
+            bus.publish("ferhal/expressions/dev", down)
+            import select
+
+            while select.select([master], [], [], 0.1)[0]:
+                received.extend(d.feed(os.read(master, 4096)))
+            return down in received
+
+        wait_for(device_got_it, what="expression delivered to the device")
+        assert _stop(link) == 0
+    finally:
+        _stop(link)
+        os.close(master)
+        os.close(slave)
