@@ -283,7 +283,9 @@ class PtyTransport:
 
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)
+        os.set_blocking(self.master, False)  # with nobody reading, a full pty must not hang the board
         self.path = os.ttyname(self.slave)
+        self.tx_dropped = 0
 
     def read(self, timeout: float) -> bytes:
         r, _, _ = select.select([self.master], [], [], timeout)
@@ -291,13 +293,22 @@ class PtyTransport:
             return b""
         try:
             return os.read(self.master, 4096)
-        except OSError:
+        except (BlockingIOError, OSError):
             return b""
 
     def write_message(self, message: bytes) -> None:
         data = to_frame(message)
+        deadline = time.monotonic() + 1.0
         while data:
-            n = os.write(self.master, data)
+            try:
+                n = os.write(self.master, data)
+            except BlockingIOError:
+                if time.monotonic() > deadline:  # nobody has read for a while: drop, like a UART FIFO
+                    self.tx_dropped += 1
+                    log.debug("pty full: dropped an outgoing frame (%d so far)", self.tx_dropped)
+                    return
+                select.select([], [self.master], [], 0.1)
+                continue
             data = data[n:]
 
     def close(self) -> None:
