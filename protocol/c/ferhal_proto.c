@@ -1016,14 +1016,19 @@ const char *ferhal_strerror(int code)
 
 /* ====================================================================== framing */
 
+/* CRC of the 16 values of a nibble shifted through the polynomial: 32 bytes of table, two lookups
+ * per byte (a middle ground between bit-by-bit and a 512-byte table). */
+static const uint16_t CRC_NIBBLE[16] = {
+    0x0000u, 0x1021u, 0x2042u, 0x3063u, 0x4084u, 0x50a5u, 0x60c6u, 0x70e7u,
+    0x8108u, 0x9129u, 0xa14au, 0xb16bu, 0xc18cu, 0xd1adu, 0xe1ceu, 0xf1efu,
+};
+
 uint16_t ferhal_crc16(const uint8_t *data, size_t len, uint16_t crc)
 {
     size_t i;
-    int b;
     for (i = 0; i < len; i++) {
-        crc ^= (uint16_t)((uint16_t)data[i] << 8);
-        for (b = 0; b < 8; b++)
-            crc = (uint16_t)((crc & 0x8000u) ? (((unsigned)crc << 1) ^ 0x1021u) : ((unsigned)crc << 1));
+        crc = (uint16_t)(((unsigned)crc << 4) ^ CRC_NIBBLE[((unsigned)crc >> 12) ^ (data[i] >> 4)]);
+        crc = (uint16_t)(((unsigned)crc << 4) ^ CRC_NIBBLE[((unsigned)crc >> 12) ^ (data[i] & 0x0fu)]);
     }
     return crc;
 }
