@@ -602,7 +602,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
     size_t valpos[NKNOWN]; /* offset of each known key's value; 0: absent (offset 0 is the map) */
     uint64_t i, npairs, kind;
     size_t first;
-    int rc, odd_keys = 0;
+    int rc;
     unsigned k;
 
     if (m == NULL || (buf == NULL && len))
@@ -639,13 +639,14 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
             key_of(&r, &it, &kv);
         }
         if (it.major != 0u)
-            odd_keys = 1; /* rejected in pass 2; until then they take part in duplicate checks */
+            return FERHAL_E_WRONG_TYPE; /* keys are unsigned integers; as in the Python codec, a
+                                           bool, float or text key is refused where it stands */
         if (it.major == 0u && it.val < NKNOWN) {
             if (valpos[it.val])
                 return FERHAL_E_DUPLICATE_KEY;
             valpos[it.val] = r.pos;
         }
-        if (kv.cls != K_OTHER && i > 0 && (odd_keys || it.major != 0u || it.val >= NKNOWN)) {
+        if (kv.cls != K_OTHER && i > 0 && it.val >= NKNOWN) {
             reader r2;
             uint64_t j;
             item ks, vs;

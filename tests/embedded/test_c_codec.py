@@ -126,10 +126,14 @@ def test_encode_matches_python_for_a_large_frame(driver, to_fields) -> None:
 
 def test_map_keys_must_be_unsigned_integers(driver) -> None:
     """PROTOCOL.md: a map with unsigned-integer keys. true or 1.0 in place of the key 1 is refused
-    (the Python codec accepts these, because Python equates True and 1.0 with 1: reported)."""
-    assert driver.ask("D a50001f50702000364657372390a01") == "err missing-key"
-    assert driver.ask("D a50001f93c000702000364657372390a01") == "err missing-key"
-    assert driver.ask("D a600010107f93c000702000364657372390a01") == "err duplicate-key"
+    where it stands, by both codecs (Python equates True and 1.0 with 1, so it must check the type)."""
+    from ferhal.protocol import ProtocolError, decode
+
+    for hexed in ("a50001f50702000364657372390a01", "a50001f93c000702000364657372390a01",
+                  "a600010107f93c000702000364657372390a01"):
+        assert driver.ask("D " + hexed) == "err wrong-type"
+        with pytest.raises(ProtocolError, match="keys must be unsigned integers"):
+            decode(bytes.fromhex(hexed))
 
 
 def test_readme_example_builds_and_runs(tmp_path, c_compile) -> None:
