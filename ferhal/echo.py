@@ -112,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         with bus, stop_on_signals() as stop:
             for t in args.topics:
                 bus.subscribe(t, lambda topic, payload: stream.put((topic, payload)), raw=True)
+            log.info("listening on %s at %s", " ".join(args.topics), bus.url)
             next_report = time.monotonic() + args.interval
             while not stop.is_set():
                 wait = max(0.0, next_report - time.monotonic()) if args.stats else 0.5

@@ -15,7 +15,7 @@ import socket
 import ssl
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from types import TracebackType
@@ -142,6 +142,8 @@ class Bus:
         self._seq = itertools.count()
         self._status: tuple[int, str] | None = None
         self._status_seq_lock = threading.Lock()
+        #: publishes not yet handed to the socket (QoS 0) or acknowledged (QoS 1/2), flushed by close()
+        self._pending: deque[mqtt.MQTTMessageInfo] = deque()
 
         self._client = mqtt.Client(
             callback_api_version=CallbackAPIVersion.VERSION2,
@@ -263,7 +265,38 @@ class Bus:
         ok = info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS
         with self._lock:
             self._counts["published" if ok else "publish_failed"] += 1
+            if ok or qos > 0:
+                self._track(info)
         return ok
+
+    def _track(self, info: mqtt.MQTTMessageInfo) -> None:
+        """Remember a publish until it is out, so close() can flush (caller holds the lock)."""
+        pending = self._pending
+        while pending and pending[0].is_published():
+            pending.popleft()
+        pending.append(info)
+        if len(pending) > 100_000:  # a broker that never acknowledges must not grow this forever
+            pending.popleft()
+
+    def flush(self, timeout: float = 2.0) -> bool:
+        """Wait up to ``timeout`` s until every publish so far is on the wire (QoS 0) or acknowledged."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                while self._pending and self._pending[0].is_published():
+                    self._pending.popleft()
+                head = self._pending[0] if self._pending else None
+            if head is None:
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0 or not self._connected.is_set():
+                return False
+            try:
+                head.wait_for_publish(min(left, 0.5))
+            except (RuntimeError, ValueError):  # never queued: nothing to wait for
+                with self._lock:
+                    if self._pending and self._pending[0] is head:
+                        self._pending.popleft()
 
     # -- status ----------------------------------------------------------------------------
 
@@ -299,7 +332,10 @@ class Bus:
     def _publish_status(self, state: int, detail: str) -> Any:
         assert self.node is not None
         msg = self._status_message(state, detail)
-        return self._client.publish(status_topic(self.node), _payload(msg), qos=1, retain=True)
+        info = self._client.publish(status_topic(self.node), _payload(msg), qos=1, retain=True)
+        with self._lock:
+            self._track(info)
+        return info
 
     # -- subscribing -----------------------------------------------------------------------
 
@@ -478,11 +514,11 @@ class Bus:
             self._closed = True
             sinks = list(self._sinks)
         if self.node is not None and self._connected.is_set():
-            try:
-                info = self._publish_status(0, "")
-                info.wait_for_publish(timeout)
-            except (RuntimeError, ValueError) as exc:
-                log.warning("could not publish the offline status of %r: %s", self.node, exc)
+            self._publish_status(0, "")
+        # paho 2.2 can garble the last packets when disconnect() races the network thread's
+        # writes, so everything published goes out (or times out) before the DISCONNECT.
+        if not self.flush(timeout):
+            log.warning("closing %s with publishes not yet acknowledged", self.url)
         self._client.disconnect()
         self._client.loop_stop()
         self._connected.clear()

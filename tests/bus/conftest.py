@@ -60,7 +60,7 @@ class Broker:
             conf = self.workdir / f"mosquitto-{self.port}.conf"
             conf.write_text(
                 f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
-                "log_dest stderr\n"
+                "log_dest stderr\nlog_type all\n"
             )
             return [MOSQUITTO, "-c", str(conf)]
         return [sys.executable, "-m", "ferhal.broker.cli", "--host", "127.0.0.1", "--port", str(self.port)]

@@ -1,0 +1,163 @@
+"""ferhal-echo as a user runs it: a subprocess printing what arrives on the bus."""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, State, StatusMessage
+
+import ferhal
+from ferhal import Expression
+
+EXPR = ExpressionMessage(category=Expression.HAPPY, source="esr9", seq=7, stamp=1_700_000_000_000_000,
+                         confidence=0.875, scores=(0.0, 0.875, 0.125, 0.0, 0.0, 0.0, 0.0, 0.0))
+FRAME = FrameMessage(width=4, height=2, encoding=Encoding.BGR8, data=bytes(range(65, 89)), source="cam0",
+                     seq=3, stamp=1_700_000_000_500_000)
+STATUS = StatusMessage(state=State.FAULT, detail="port lost", source="icub-driver", seq=1, stamp=5)
+
+
+class Echo:
+    """ferhal-echo in a subprocess, its stdout and stderr read line by line with deadlines."""
+
+    def __init__(self, *args: str, script: bool = False) -> None:
+        exe = Path(sys.executable).with_name("ferhal-echo")
+        cmd = [str(exe)] if script and exe.exists() else [sys.executable, "-m", "ferhal.echo"]
+        self.proc = subprocess.Popen(
+            [*cmd, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1
+        )
+        self.out: queue.Queue[str] = queue.Queue()
+        self.err: queue.Queue[str] = queue.Queue()
+        for stream, q in ((self.proc.stdout, self.out), (self.proc.stderr, self.err)):
+            threading.Thread(target=self._pump, args=(stream, q), daemon=True).start()
+
+    @staticmethod
+    def _pump(stream, q: queue.Queue[str]) -> None:
+        for line in stream:
+            q.put(line.rstrip("\n"))
+        stream.close()
+
+    def line(self, q: queue.Queue[str] | None = None, timeout: float = 10.0) -> str:
+        try:
+            return (q or self.out).get(timeout=timeout)
+        except queue.Empty:
+            pytest.fail(f"no output from ferhal-echo within {timeout:g} s")
+
+    def wait_listening(self) -> None:
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            line = self.line(self.err, timeout=max(0.1, deadline - time.monotonic()))
+            if "listening on" in line:
+                return
+        pytest.fail("ferhal-echo never said it was listening")
+
+    def stop(self, sig: int = signal.SIGINT) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            return self.proc.wait(timeout=10)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+
+
+@pytest.fixture
+def echo_procs():
+    procs: list[Echo] = []
+    yield procs
+    for e in procs:
+        if e.proc.poll() is None:
+            e.proc.kill()
+            e.proc.wait(timeout=10)
+
+
+def _publish_all(url: str) -> None:
+    with ferhal.connect(url) as pub:
+        pub.publish("ferhal/expressions/esr9", EXPR, qos=1)
+        pub.publish("ferhal/frames/cam0", FRAME, qos=1)
+        pub.publish("ferhal/status/icub-driver", STATUS, qos=1)
+        pub.publish("ferhal/expressions/esr9", b"\xff\x00\x01", qos=1)
+
+
+def test_echo_prints_a_compact_line_per_message(broker, echo_procs) -> None:
+    e = Echo("ferhal/expressions/+", "ferhal/frames/#", "ferhal/status/+", "--broker", broker.url, "-v",
+             script=True)
+    echo_procs.append(e)
+    e.wait_listening()
+    _publish_all(broker.url)
+    lines = [e.line() for _ in range(4)]
+    assert lines[0].startswith("ferhal/expressions/esr9 expression esr9 #7 22:13:20.000000 ")
+    assert "category=happy" in lines[0] and "confidence=0.875" in lines[0]
+    assert "scores=[0.0,0.875,0.125,0.0,0.0,0.0,0.0,0.0]" in lines[0]
+    assert lines[1].startswith("ferhal/frames/cam0 frame cam0 #3 22:13:20.500000 ")
+    assert "width=4 height=2 encoding=bgr8 data=<24 bytes>" in lines[1]
+    assert "ABC" not in lines[1]  # header and size, never the pixels
+    assert lines[2] == (
+        'ferhal/status/icub-driver status icub-driver #1 00:00:00.000005 state=fault detail="port lost"'
+    )
+    assert lines[3].startswith("ferhal/expressions/esr9 undecodable (3 bytes): ")
+    assert e.proc.poll() is None  # a bad payload is a line, not the end
+    assert e.stop(signal.SIGINT) == 0
+
+
+def test_echo_json(broker, echo_procs) -> None:
+    e = Echo("ferhal/#", "--broker", broker.url, "--json", "-v")
+    echo_procs.append(e)
+    e.wait_listening()
+    _publish_all(broker.url)
+    rows = [json.loads(e.line()) for _ in range(4)]
+    assert rows[0] == {
+        "topic": "ferhal/expressions/esr9", "kind": "expression", "source": "esr9", "seq": 7,
+        "stamp": 1_700_000_000_000_000, "category": "happy", "confidence": 0.875,
+        "scores": [0.0, 0.875, 0.125, 0.0, 0.0, 0.0, 0.0, 0.0],
+    }
+    assert rows[1] == {
+        "topic": "ferhal/frames/cam0", "kind": "frame", "source": "cam0", "seq": 3,
+        "stamp": 1_700_000_000_500_000, "width": 4, "height": 2, "encoding": "bgr8", "data_size": 24,
+    }
+    assert rows[2]["state"] == "fault" and rows[2]["detail"] == "port lost"
+    assert rows[3]["topic"] == "ferhal/expressions/esr9" and rows[3]["size"] == 3 and rows[3]["error"]
+    assert e.stop(signal.SIGTERM) == 0
+
+
+def test_echo_stats(broker, echo_procs) -> None:
+    e = Echo("ferhal/frames/+", "--broker", broker.url, "--stats", "--interval", "0.3", "-v")
+    echo_procs.append(e)
+    e.wait_listening()
+    with ferhal.connect(broker.url) as pub:
+        for _ in range(20):
+            pub.publish("ferhal/frames/cam0", FRAME, qos=1)
+        pub.publish("ferhal/frames/cam0", b"junk", qos=1)
+    total = 0
+    deadline = time.monotonic() + 15
+    while total < 21 and time.monotonic() < deadline:
+        line = e.line()
+        assert line.startswith("stats ")
+        if "ferhal/frames/cam0" in line:
+            assert "msg/s" in line
+            total += int(line.split("(")[1].split(" msgs")[0])
+    assert total == 21
+    assert e.stop() == 0
+
+
+def test_echo_cannot_start_without_a_broker(free_port) -> None:
+    proc = subprocess.run([sys.executable, "-m", "ferhal.echo", "x", "--broker", f"mqtt://127.0.0.1:{free_port()}"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 1
+    assert proc.stderr.startswith("ferhal-echo: cannot reach broker mqtt://127.0.0.1:")
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_echo_rejects_a_bad_filter_and_url() -> None:
+    for args in (["a/#/b"], ["x", "--broker", "http://h:1"]):
+        proc = subprocess.run([sys.executable, "-m", "ferhal.echo", *args], capture_output=True, text=True,
+                              timeout=30)
+        assert proc.returncode == 1 and proc.stderr.startswith("ferhal-echo: ")
