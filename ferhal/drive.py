@@ -80,8 +80,8 @@ def run_driver_node(
             last = now
             stats.status_changes += 1
 
-    report()
     with bus.messages(topic, maxsize=queue_size) as stream:
+        report()  # after subscribing: "online" means listening
         while not stop_event.is_set():
             item = stream.get(timeout=poll)
             if item is not None:

@@ -230,3 +230,16 @@ def test_threads_publish_concurrently(broker, closing, wait_for) -> None:
     wait_for(lambda: len(got.got) == 200, what="200 messages from 4 threads")
     for k in range(4):  # per-topic order is kept
         assert [m for t, m in got.got if t == f"mt/{k}"] == [f"{k}:{i}".encode() for i in range(50)]
+
+
+@pytest.mark.parametrize("qos", [0, 1])
+def test_close_right_after_publishing_loses_nothing(broker, closing, wait_for, qos) -> None:
+    # paho 2.2 garbles the last packets when DISCONNECT races its writer; close() flushes first.
+    sub = _connect(broker, closing)
+    stream = sub.messages("burst/#", raw=True)
+    for i in range(15):
+        with ferhal.connect(broker.url) as pub:
+            for k in range(4):
+                pub.publish(f"burst/{i}", bytes([k]) * 30, qos=qos)
+    wait_for(lambda: stream.received == 60, what="all 60 messages from 15 short-lived publishers")
+    assert sub.connected and sub.stats.disconnects == 0

@@ -1,0 +1,189 @@
+"""The generic driver node: run_driver_node with a test driver on a real broker, and ferhal-drive's main."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import threading
+from typing import Any, ClassVar
+
+import pytest
+from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, State, StatusMessage
+
+import ferhal
+from ferhal import Expression
+from ferhal.drive import run_driver_node
+from ferhal.drivers import Driver, DriverPlugin
+
+
+class RecordingDriver(Driver):
+    """A driver that remembers what it was asked to show; it fails on request, like a lost device."""
+
+    def __init__(self, fail_on: Expression | None = None) -> None:
+        self.shown: list[Expression] = []
+        self.fail_on = fail_on
+        self.state: tuple[int, str] = (1, "ready")
+        self.closed = False
+        self.lock = threading.Lock()
+
+    def show(self, expression: Expression | str | int) -> None:
+        expression = Expression.parse(expression)
+        if expression == self.fail_on:
+            raise ferhal.DriverError(f"cannot show {expression.name.lower()}")
+        with self.lock:
+            self.shown.append(expression)
+
+    def close(self) -> None:
+        self.closed = True
+
+    @property
+    def status(self) -> tuple[int, str]:
+        return self.state
+
+
+def expr(category: Expression, seq: int = 0) -> ExpressionMessage:
+    return ExpressionMessage(category=category, source="esr9", seq=seq)
+
+
+@pytest.fixture
+def node(broker, closing):
+    """A running node loop on ferhal/expressions/test; yields (driver, bus, publisher, watcher stream)."""
+    driver = RecordingDriver(fail_on=Expression.FEAR)
+    watcher = closing(ferhal.connect(broker.url))
+    statuses = watcher.messages("ferhal/status/test-driver", timeout=10)
+    bus = closing(ferhal.connect(broker.url, node="test-driver"))
+    stop = threading.Event()
+    result: dict[str, Any] = {}
+
+    def run() -> None:
+        result["stats"] = run_driver_node(driver, bus, "ferhal/expressions/test", stop, poll=0.05)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    pub = closing(ferhal.connect(broker.url))
+    first = next(statuses)[1]  # published once the node is subscribed
+    assert (first.state, first.detail) == (State.ONLINE, "ready")
+    yield driver, bus, pub, statuses, stop, thread, result
+    stop.set()
+    thread.join(timeout=10)
+
+
+def test_node_shows_expressions_and_skips_the_rest(node, wait_for) -> None:
+    driver, bus, pub, statuses, stop, thread, result = node
+    topic = "ferhal/expressions/test"
+    pub.publish(topic, expr(Expression.HAPPY, 0), qos=1)
+    pub.publish(topic, FrameMessage(width=1, height=1, encoding=Encoding.MONO8, data=b"\x00"), qos=1)
+    pub.publish(topic, b"\xffgarbage", qos=1)
+    pub.publish(topic, StatusMessage(state=State.ONLINE), qos=1)
+    pub.publish(topic, expr(Expression.FEAR, 1), qos=1)  # the driver raises on this one
+    pub.publish(topic, expr(Expression.SAD, 2), qos=1)
+    pub.publish(topic, expr(Expression.CONTEMPT, 3), qos=1)
+    wait_for(lambda: len(driver.shown) == 3, what="three expressions shown")
+    assert driver.shown == [Expression.HAPPY, Expression.SAD, Expression.CONTEMPT]
+    assert bus.stats.undecodable == 1
+    stop.set()
+    thread.join(timeout=10)
+    assert not thread.is_alive()
+    stats = result["stats"]
+    assert (stats.shown, stats.skipped, stats.errors) == (3, 2, 1)
+
+
+def test_node_publishes_status_changes(node, wait_for) -> None:
+    driver, bus, pub, statuses, stop, thread, result = node
+    driver.state = (2, "serial port /dev/ttyUSB0 lost")
+    msg = next(statuses)[1]
+    assert (msg.state, msg.source) == (State.FAULT, "test-driver")
+    assert msg.detail == "serial port /dev/ttyUSB0 lost"
+    driver.state = (1, "reopened")
+    msg = next(statuses)[1]
+    assert (msg.state, msg.detail) == (State.ONLINE, "reopened")
+    assert statuses.get(timeout=0.3) is None  # no change, no message
+    stop.set()
+    thread.join(timeout=10)
+    assert result["stats"].status_changes == 3
+
+
+class BrokenStatusDriver(RecordingDriver):
+    @property
+    def status(self) -> tuple[int, str]:
+        raise OSError("device vanished")
+
+
+def test_a_failing_status_is_a_fault(broker, closing) -> None:
+    watcher = closing(ferhal.connect(broker.url))
+    statuses = watcher.messages("ferhal/status/broken", timeout=10)
+    bus = closing(ferhal.connect(broker.url, node="broken"))
+    stop = threading.Event()
+    stop.set()  # one status report, then out
+    stats = run_driver_node(BrokenStatusDriver(), bus, "x", stop)
+    msg = next(statuses)[1]
+    assert msg.state == State.FAULT and "device vanished" in msg.detail
+    assert stats.status_changes == 1
+
+
+class RecordingPlugin(DriverPlugin):
+    """A test-only plugin handed to ferhal-drive's main in place of an entry-point lookup."""
+
+    name: ClassVar[str] = "recording"
+    default_topic: ClassVar[str] = "ferhal/expressions/recording"
+    summary: ClassVar[str] = "test driver"
+    opened: ClassVar[list[RecordingDriver]] = []
+
+    @classmethod
+    def open(cls, **kwargs: Any) -> Driver:
+        driver = RecordingDriver(**kwargs)
+        cls.opened.append(driver)
+        return driver
+
+    @classmethod
+    def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("--fail-on", type=Expression.from_name, default=None)
+
+    @classmethod
+    def open_from_args(cls, args: argparse.Namespace) -> Driver:
+        if args.fail_on == Expression.NEUTRAL:
+            raise ferhal.DriverError("no such device /dev/ttyFAKE")
+        return cls.open(fail_on=args.fail_on)
+
+
+def test_drive_main_runs_until_sigint(broker, closing, monkeypatch, wait_for) -> None:
+    import ferhal.drive as drive
+
+    monkeypatch.setattr(drive, "load_plugin", lambda name: RecordingPlugin)
+    RecordingPlugin.opened.clear()
+    watcher = closing(ferhal.connect(broker.url))
+    statuses = watcher.messages("ferhal/status/recording-driver", timeout=15)
+
+    def feed() -> None:
+        try:
+            with ferhal.connect(broker.url) as pub:
+                assert next(statuses)[1].state == State.ONLINE  # the node loop is subscribed
+                pub.publish("ferhal/expressions/recording", expr(Expression.ANGER), qos=1)
+                wait_for(lambda: RecordingPlugin.opened and RecordingPlugin.opened[0].shown, what="anger")
+        finally:  # always stop main(), or the test would hang
+            os.kill(os.getpid(), signal.SIGINT)
+
+    t = threading.Thread(target=feed, daemon=True)
+    t.start()
+    rc = drive.main(["recording", "--broker", broker.url, "--fail-on", "fear", "-q"])
+    t.join(timeout=10)
+    assert rc == 0
+    driver = RecordingPlugin.opened[0]
+    assert driver.shown[0] == Expression.ANGER and driver.fail_on == Expression.FEAR
+    assert driver.closed
+    assert next(statuses)[1].state == State.OFFLINE  # close() said goodbye
+
+
+def test_drive_main_cannot_start(broker, monkeypatch, free_port, capsys) -> None:
+    import ferhal.drive as drive
+
+    assert drive.main(["no-such-driver", "--broker", broker.url]) == 1
+    assert "unknown driver 'no-such-driver'" in capsys.readouterr().err
+    monkeypatch.setattr(drive, "load_plugin", lambda name: RecordingPlugin)
+    assert drive.main(["recording", "--broker", f"mqtt://127.0.0.1:{free_port()}"]) == 1
+    assert capsys.readouterr().err.startswith("ferhal-drive: cannot reach broker")
+    assert drive.main(["recording", "--broker", broker.url, "--fail-on", "neutral"]) == 1
+    assert "cannot open driver 'recording': no such device /dev/ttyFAKE" in capsys.readouterr().err
+    assert drive.main(["recording", "--broker", broker.url, "--node", "Bad Node"]) == 1
+    assert "node 'Bad Node'" in capsys.readouterr().err
