@@ -205,6 +205,10 @@ class Bus:
         """Wait up to ``timeout`` seconds for the connection to be up; True if it is."""
         return self._connected.wait(timeout)
 
+    def _on_network_thread(self) -> bool:
+        """Whether we are inside a paho callback, where waiting for the network would deadlock."""
+        return threading.current_thread() is self._client._thread
+
     @_guarded
     def _on_pre_connect(self, client: mqtt.Client, userdata: Any) -> None:
         # The will is fixed at CONNECT, so each (re)connect gets a fresh offline message.
@@ -361,7 +365,7 @@ class Bus:
         if not self._connected.is_set():
             return sub  # subscribed by on_connect when the connection comes (back)
         rc, mid = self._client.subscribe(pattern, wanted)
-        if rc != MQTTErrorCode.MQTT_ERR_SUCCESS or threading.current_thread() is self._client._thread:
+        if rc != MQTTErrorCode.MQTT_ERR_SUCCESS or mid is None or self._on_network_thread():
             return sub  # not connected after all, or called from a handler: on_connect / no wait
         codes = self._wait_ack(mid, timeout)
         if codes is None:
@@ -517,7 +521,7 @@ class Bus:
             self._publish_status(0, "")
         # paho 2.2 can garble the last packets when disconnect() races the network thread's
         # writes, so everything published goes out (or times out) before the DISCONNECT.
-        if not self.flush(timeout):
+        if not self._on_network_thread() and not self.flush(timeout):
             log.warning("closing %s with publishes not yet acknowledged", self.url)
         self._client.disconnect()
         self._client.loop_stop()

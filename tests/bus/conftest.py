@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import getpass
 import importlib.util
 import os
 import signal
@@ -44,8 +45,10 @@ def _accepts(port: int) -> bool:
 class Broker:
     """A broker process on 127.0.0.1:port that a test can kill and start again on the same port."""
 
-    def __init__(self, kind: str, workdir: Path) -> None:
+    def __init__(self, kind: str, workdir: Path, extra_conf: str = "", anonymous: bool = True) -> None:
         self.kind = kind
+        self.extra_conf = extra_conf
+        self.anonymous = anonymous
         self.workdir = workdir
         self.port = free_port()
         self.proc: subprocess.Popen[bytes] | None = None
@@ -59,8 +62,11 @@ class Broker:
         if self.kind == "mosquitto":
             conf = self.workdir / f"mosquitto-{self.port}.conf"
             conf.write_text(
-                f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
-                "log_dest stderr\nlog_type all\n"
+                f"listener {self.port} 127.0.0.1\nallow_anonymous {str(self.anonymous).lower()}\n"
+                f"persistence false\nlog_dest stderr\nlog_type all\n"
+                # stay the user who started it (as root, mosquitto would switch to "mosquitto" and
+                # lose access to files in the test's private tmp_path)
+                f"user {getpass.getuser()}\n{self.extra_conf}"
             )
             return [MOSQUITTO, "-c", str(conf)]
         return [sys.executable, "-m", "ferhal.broker.cli", "--host", "127.0.0.1", "--port", str(self.port)]
@@ -138,6 +144,24 @@ def closing() -> Iterator[Callable[[object], object]]:
     yield add
     for thing in reversed(things):
         thing.close()  # type: ignore[attr-defined]
+
+
+@pytest.fixture
+def mosquitto_with(tmp_path: Path) -> Iterator[Callable[..., Broker]]:
+    """Start a mosquitto with extra configuration lines (TLS, passwords); stopped after the test."""
+    if not os.access(MOSQUITTO, os.X_OK):
+        pytest.skip(f"{MOSQUITTO} is not installed (Debian package mosquitto)")
+    started: list[Broker] = []
+
+    def start(extra_conf: str, anonymous: bool = True) -> Broker:
+        b = Broker("mosquitto", tmp_path, extra_conf=extra_conf, anonymous=anonymous)
+        started.append(b)
+        b.start()
+        return b
+
+    yield start
+    for b in started:
+        b.stop()
 
 
 @pytest.fixture(name="wait_for")

@@ -243,3 +243,26 @@ def test_close_right_after_publishing_loses_nothing(broker, closing, wait_for, q
                 pub.publish(f"burst/{i}", bytes([k]) * 30, qos=qos)
     wait_for(lambda: stream.received == 60, what="all 60 messages from 15 short-lived publishers")
     assert sub.connected and sub.stats.disconnects == 0
+
+
+def test_handler_may_subscribe_and_close_the_bus(broker, closing, wait_for) -> None:
+    sub = _connect(broker, closing)
+    pub = _connect(broker, closing)
+    later = Collector()
+    subscribed = threading.Event()
+
+    def on_a(topic: str, message: object) -> None:
+        sub.subscribe("b", later, raw=True)  # must not wait for SUBACK on the network thread
+        subscribed.set()
+
+    sub.subscribe("a", on_a, raw=True)
+    sub.subscribe("c", lambda t, m: sub.close(), raw=True)
+    pub.publish("a", b"", qos=1)
+    wait_for(subscribed.is_set, what="the handler to subscribe")
+    deadline = time.monotonic() + 10
+    while not later.got and time.monotonic() < deadline:
+        pub.publish("b", b"hi", qos=1)
+        time.sleep(0.05)
+    assert later.got and later.got[0] == ("b", b"hi")
+    pub.publish("c", b"", qos=1)
+    wait_for(lambda: sub.closed and not sub.connected, what="the handler to close the bus")
