@@ -145,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         plugin = load_plugin(pre.name)
     except FerhalError as exc:
         return fail(PROG, exc)
+    except Exception as exc:  # a broken entry point (e.g. the class it names does not exist)
+        return fail(PROG, f"driver {pre.name!r} cannot be loaded: {type(exc).__name__}: {exc}")
     args = build_parser(plugin).parse_args(argv)
     setup_logging(args)
     topic = args.topic or plugin.default_topic

@@ -187,3 +187,10 @@ def test_drive_main_cannot_start(broker, monkeypatch, free_port, capsys) -> None
     assert "cannot open driver 'recording': no such device /dev/ttyFAKE" in capsys.readouterr().err
     assert drive.main(["recording", "--broker", broker.url, "--node", "Bad Node"]) == 1
     assert "node 'Bad Node'" in capsys.readouterr().err
+
+    def broken_entry_point(name: str) -> type[DriverPlugin]:
+        raise AttributeError("module 'x' has no attribute 'Plugin'")
+
+    monkeypatch.setattr(drive, "load_plugin", broken_entry_point)
+    assert drive.main(["broken", "--broker", broker.url]) == 1
+    assert "driver 'broken' cannot be loaded: AttributeError" in capsys.readouterr().err
