@@ -144,6 +144,10 @@ class Bus:
         self._status_seq_lock = threading.Lock()
         #: publishes not yet handed to the socket (QoS 0) or acknowledged (QoS 1/2), flushed by close()
         self._pending: deque[mqtt.MQTTMessageInfo] = deque()
+        #: QoS 0 packets are written in order: the last one out means all are out
+        self._last_qos0: mqtt.MQTTMessageInfo | None = None
+        #: topic -> the subscriptions it matches; cleared whenever the subscriptions change
+        self._match_cache: dict[str, list[Subscription]] = {}
 
         self._client = mqtt.Client(
             callback_api_version=CallbackAPIVersion.VERSION2,
@@ -151,7 +155,8 @@ class Bus:
             clean_session=True,
             protocol=mqtt.MQTTv311,
         )
-        self._client.enable_logger(paho_log)
+        if paho_log.isEnabledFor(logging.DEBUG):  # paho logs every packet: costly when nobody reads it
+            self._client.enable_logger(paho_log)
         if url.username is not None:
             self._client.username_pw_set(url.username, url.password)
         if url.tls:
@@ -269,8 +274,10 @@ class Bus:
         ok = info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS
         with self._lock:
             self._counts["published" if ok else "publish_failed"] += 1
-            if ok or qos > 0:
+            if qos > 0:
                 self._track(info)
+            elif ok:
+                self._last_qos0 = info
         return ok
 
     def _track(self, info: mqtt.MQTTMessageInfo) -> None:
@@ -289,7 +296,9 @@ class Bus:
             with self._lock:
                 while self._pending and self._pending[0].is_published():
                     self._pending.popleft()
-                head = self._pending[0] if self._pending else None
+                if not self._pending and self._last_qos0 is not None and self._last_qos0.is_published():
+                    self._last_qos0 = None
+                head = self._pending[0] if self._pending else self._last_qos0
             if head is None:
                 return True
             left = deadline - time.monotonic()
@@ -301,6 +310,8 @@ class Bus:
                 with self._lock:
                     if self._pending and self._pending[0] is head:
                         self._pending.popleft()
+                    elif self._last_qos0 is head:
+                        self._last_qos0 = None
 
     # -- status ----------------------------------------------------------------------------
 
@@ -361,6 +372,7 @@ class Bus:
         sub = Subscription(self, pattern, handler, qos, raw)
         with self._lock:
             self._subs.append(sub)
+            self._match_cache.clear()
             wanted = self._patterns()[pattern]
         if not self._connected.is_set():
             return sub  # subscribed by on_connect when the connection comes (back)
@@ -374,6 +386,7 @@ class Bus:
         elif any(getattr(c, "is_failure", False) for c in codes):
             with self._lock:
                 self._subs.remove(sub)
+                self._match_cache.clear()
             raise BusError(f"broker {self.url} refused the subscription to {pattern!r}")
         return sub
 
@@ -383,6 +396,7 @@ class Bus:
             if sub not in self._subs:
                 return
             self._subs.remove(sub)
+            self._match_cache.clear()
             still_used = any(s.pattern == sub.pattern for s in self._subs)
         if not still_used and not self._closed and self._connected.is_set():
             self._client.unsubscribe(sub.pattern)
@@ -457,7 +471,11 @@ class Bus:
         payload = bytes(msg.payload)
         with self._lock:
             self._counts["received"] += 1
-            subs = [s for s in self._subs if matches(s.pattern, topic)]
+            subs = self._match_cache.get(topic)
+            if subs is None:
+                if len(self._match_cache) >= 4096:
+                    self._match_cache.clear()
+                subs = self._match_cache[topic] = [s for s in self._subs if matches(s.pattern, topic)]
         if not subs:
             return
         decoded: Any = None
