@@ -229,6 +229,9 @@ class Bus:
             self._connack.set()
             return
         self._connack_error = None
+        # Connected first, snapshot second: a subscribe() racing this either sees the connection
+        # (and subscribes itself) or is in the snapshot; at worst the filter is sent twice.
+        self._connected.set()
         with self._lock:
             self._counts["connects"] += 1
             patterns = self._patterns()
@@ -237,7 +240,6 @@ class Bus:
             log.info("reconnected to %s; resubscribing %d filter(s)", self.url, len(patterns))
         if patterns:
             client.subscribe(list(patterns.items()))
-        self._connected.set()
         if status is not None and self.node is not None:
             self._publish_status(*status)
         self._connack.set()
@@ -347,9 +349,13 @@ class Bus:
     def _publish_status(self, state: int, detail: str) -> Any:
         assert self.node is not None
         msg = self._status_message(state, detail)
-        info = self._client.publish(status_topic(self.node), _payload(msg), qos=1, retain=True)
+        # QoS 0 on purpose: paho re-sends unacknowledged QoS 1 messages *after* whatever on_connect
+        # publishes, so a stale status would overwrite the fresh one after a reconnect. A lost QoS 0
+        # status is repaired instead, because every (re)connect publishes the current one.
+        info = self._client.publish(status_topic(self.node), _payload(msg), qos=0, retain=True)
         with self._lock:
-            self._track(info)
+            if info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS:
+                self._last_qos0 = info
         return info
 
     # -- subscribing -----------------------------------------------------------------------
@@ -591,6 +597,8 @@ def connect(
         )
     if queue_size < 1:
         raise ConfigError(f"queue_size {queue_size!r} must be at least 1")
+    if not 1 <= keepalive <= 65535:
+        raise ConfigError(f"keepalive {keepalive!r} must be 1..65535 seconds")
     bus = Bus(
         parse_url(url),
         node=node,

@@ -161,3 +161,14 @@ def test_echo_rejects_a_bad_filter_and_url() -> None:
         proc = subprocess.run([sys.executable, "-m", "ferhal.echo", *args], capture_output=True, text=True,
                               timeout=30)
         assert proc.returncode == 1 and proc.stderr.startswith("ferhal-echo: ")
+
+
+def test_echo_count_exits_by_itself(broker, echo_procs) -> None:
+    e = Echo("ferhal/expressions/+", "--broker", broker.url, "--count", "2", "-v")
+    echo_procs.append(e)
+    e.wait_listening()
+    with ferhal.connect(broker.url) as pub:
+        for i in range(3):
+            pub.publish("ferhal/expressions/esr9", EXPR.replace(seq=i), qos=1)
+    assert [e.line().split()[3] for _ in range(2)] == ["#0", "#1"]
+    assert e.proc.wait(timeout=10) == 0

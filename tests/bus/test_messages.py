@@ -92,8 +92,11 @@ def test_undecodable_payloads_are_counted_not_delivered(broker, closing, wait_fo
 
 def test_status_is_retained_and_close_publishes_offline(broker, closing) -> None:
     node = ferhal.connect(broker.url, node="icub-driver")
+    own = node.messages("ferhal/status/icub-driver", timeout=10)
     node.set_status(State.ONLINE, "face board on /dev/ttyUSB0")
     node.set_status(State.FAULT, "serial port lost")
+    # the broker has both once they come back to us (order across connections is not defined)
+    assert [m.state for _, m in (next(own), next(own))] == [State.ONLINE, State.FAULT]
     watcher = _connect(broker, closing)
     # a late subscriber gets the retained status: the newest one
     topic, msg = watcher.messages("ferhal/status/+", timeout=10).__next__()
@@ -174,3 +177,24 @@ def test_bad_status_arguments(broker, closing) -> None:
         node.set_status(7, "x")
     with pytest.raises(ferhal.ConfigError, match="256"):
         node.set_status(State.ONLINE, "x" * 257)
+
+
+def test_subscribe_and_set_status_while_the_broker_is_down(broker, closing, wait_for) -> None:
+    node = _connect(broker, closing, node="patient")
+    node.set_status(State.ONLINE, "before")
+    broker.kill()
+    wait_for(lambda: not node.connected, what="the node to notice")
+    stream = node.messages("late/+", timeout=10, raw=True)  # registered now, sent on reconnect
+    node.set_status(State.FAULT, "during the outage")  # remembered, published on reconnect
+    broker.start()
+    wait_for(lambda: node.connected, timeout=15, what="the node to reconnect")
+    watcher = _connect(broker, closing)
+    _, msg = next(watcher.messages("ferhal/status/patient", timeout=10))
+    assert (msg.state, msg.detail) == (State.FAULT, "during the outage")
+    pub = _connect(broker, closing)
+    for _ in range(200):  # the resubscription follows CONNACK asynchronously: publish until it lands
+        pub.publish("late/x", b"hello", qos=1)
+        item = stream.get(timeout=0.05)
+        if item is not None:
+            break
+    assert item == ("late/x", b"hello")
