@@ -15,7 +15,7 @@ import socket
 import ssl
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from types import TracebackType
@@ -142,6 +142,12 @@ class Bus:
         self._seq = itertools.count()
         self._status: tuple[int, str] | None = None
         self._status_seq_lock = threading.Lock()
+        #: publishes not yet handed to the socket (QoS 0) or acknowledged (QoS 1/2), flushed by close()
+        self._pending: deque[mqtt.MQTTMessageInfo] = deque()
+        #: QoS 0 packets are written in order: the last one out means all are out
+        self._last_qos0: mqtt.MQTTMessageInfo | None = None
+        #: topic -> the subscriptions it matches; cleared whenever the subscriptions change
+        self._match_cache: dict[str, list[Subscription]] = {}
 
         self._client = mqtt.Client(
             callback_api_version=CallbackAPIVersion.VERSION2,
@@ -149,7 +155,8 @@ class Bus:
             clean_session=True,
             protocol=mqtt.MQTTv311,
         )
-        self._client.enable_logger(paho_log)
+        if paho_log.isEnabledFor(logging.DEBUG):  # paho logs every packet: costly when nobody reads it
+            self._client.enable_logger(paho_log)
         if url.username is not None:
             self._client.username_pw_set(url.username, url.password)
         if url.tls:
@@ -203,6 +210,10 @@ class Bus:
         """Wait up to ``timeout`` seconds for the connection to be up; True if it is."""
         return self._connected.wait(timeout)
 
+    def _on_network_thread(self) -> bool:
+        """Whether we are inside a paho callback, where waiting for the network would deadlock."""
+        return threading.current_thread() is self._client._thread
+
     @_guarded
     def _on_pre_connect(self, client: mqtt.Client, userdata: Any) -> None:
         # The will is fixed at CONNECT, so each (re)connect gets a fresh offline message.
@@ -218,6 +229,9 @@ class Bus:
             self._connack.set()
             return
         self._connack_error = None
+        # Connected first, snapshot second: a subscribe() racing this either sees the connection
+        # (and subscribes itself) or is in the snapshot; at worst the filter is sent twice.
+        self._connected.set()
         with self._lock:
             self._counts["connects"] += 1
             patterns = self._patterns()
@@ -226,7 +240,6 @@ class Bus:
             log.info("reconnected to %s; resubscribing %d filter(s)", self.url, len(patterns))
         if patterns:
             client.subscribe(list(patterns.items()))
-        self._connected.set()
         if status is not None and self.node is not None:
             self._publish_status(*status)
         self._connack.set()
@@ -263,7 +276,44 @@ class Bus:
         ok = info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS
         with self._lock:
             self._counts["published" if ok else "publish_failed"] += 1
+            if qos > 0:
+                self._track(info)
+            elif ok:
+                self._last_qos0 = info
         return ok
+
+    def _track(self, info: mqtt.MQTTMessageInfo) -> None:
+        """Remember a publish until it is out, so close() can flush (caller holds the lock)."""
+        pending = self._pending
+        while pending and pending[0].is_published():
+            pending.popleft()
+        pending.append(info)
+        if len(pending) > 100_000:  # a broker that never acknowledges must not grow this forever
+            pending.popleft()
+
+    def flush(self, timeout: float = 2.0) -> bool:
+        """Wait up to ``timeout`` s until every publish so far is on the wire (QoS 0) or acknowledged."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                while self._pending and self._pending[0].is_published():
+                    self._pending.popleft()
+                if not self._pending and self._last_qos0 is not None and self._last_qos0.is_published():
+                    self._last_qos0 = None
+                head = self._pending[0] if self._pending else self._last_qos0
+            if head is None:
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0 or not self._connected.is_set():
+                return False
+            try:
+                head.wait_for_publish(min(left, 0.5))
+            except (RuntimeError, ValueError):  # never queued: nothing to wait for
+                with self._lock:
+                    if self._pending and self._pending[0] is head:
+                        self._pending.popleft()
+                    elif self._last_qos0 is head:
+                        self._last_qos0 = None
 
     # -- status ----------------------------------------------------------------------------
 
@@ -299,7 +349,14 @@ class Bus:
     def _publish_status(self, state: int, detail: str) -> Any:
         assert self.node is not None
         msg = self._status_message(state, detail)
-        return self._client.publish(status_topic(self.node), _payload(msg), qos=1, retain=True)
+        # QoS 0 on purpose: paho re-sends unacknowledged QoS 1 messages *after* whatever on_connect
+        # publishes, so a stale status would overwrite the fresh one after a reconnect. A lost QoS 0
+        # status is repaired instead, because every (re)connect publishes the current one.
+        info = self._client.publish(status_topic(self.node), _payload(msg), qos=0, retain=True)
+        with self._lock:
+            if info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS:
+                self._last_qos0 = info
+        return info
 
     # -- subscribing -----------------------------------------------------------------------
 
@@ -321,11 +378,12 @@ class Bus:
         sub = Subscription(self, pattern, handler, qos, raw)
         with self._lock:
             self._subs.append(sub)
+            self._match_cache.clear()
             wanted = self._patterns()[pattern]
         if not self._connected.is_set():
             return sub  # subscribed by on_connect when the connection comes (back)
         rc, mid = self._client.subscribe(pattern, wanted)
-        if rc != MQTTErrorCode.MQTT_ERR_SUCCESS or threading.current_thread() is self._client._thread:
+        if rc != MQTTErrorCode.MQTT_ERR_SUCCESS or mid is None or self._on_network_thread():
             return sub  # not connected after all, or called from a handler: on_connect / no wait
         codes = self._wait_ack(mid, timeout)
         if codes is None:
@@ -334,6 +392,7 @@ class Bus:
         elif any(getattr(c, "is_failure", False) for c in codes):
             with self._lock:
                 self._subs.remove(sub)
+                self._match_cache.clear()
             raise BusError(f"broker {self.url} refused the subscription to {pattern!r}")
         return sub
 
@@ -343,6 +402,7 @@ class Bus:
             if sub not in self._subs:
                 return
             self._subs.remove(sub)
+            self._match_cache.clear()
             still_used = any(s.pattern == sub.pattern for s in self._subs)
         if not still_used and not self._closed and self._connected.is_set():
             self._client.unsubscribe(sub.pattern)
@@ -417,7 +477,11 @@ class Bus:
         payload = bytes(msg.payload)
         with self._lock:
             self._counts["received"] += 1
-            subs = [s for s in self._subs if matches(s.pattern, topic)]
+            subs = self._match_cache.get(topic)
+            if subs is None:
+                if len(self._match_cache) >= 4096:
+                    self._match_cache.clear()
+                subs = self._match_cache[topic] = [s for s in self._subs if matches(s.pattern, topic)]
         if not subs:
             return
         decoded: Any = None
@@ -478,11 +542,11 @@ class Bus:
             self._closed = True
             sinks = list(self._sinks)
         if self.node is not None and self._connected.is_set():
-            try:
-                info = self._publish_status(0, "")
-                info.wait_for_publish(timeout)
-            except (RuntimeError, ValueError) as exc:
-                log.warning("could not publish the offline status of %r: %s", self.node, exc)
+            self._publish_status(0, "")
+        # paho 2.2 can garble the last packets when disconnect() races the network thread's
+        # writes, so everything published goes out (or times out) before the DISCONNECT.
+        if not self._on_network_thread() and not self.flush(timeout):
+            log.warning("closing %s with publishes not yet acknowledged", self.url)
         self._client.disconnect()
         self._client.loop_stop()
         self._connected.clear()
@@ -533,6 +597,8 @@ def connect(
         )
     if queue_size < 1:
         raise ConfigError(f"queue_size {queue_size!r} must be at least 1")
+    if not 1 <= keepalive <= 65535:
+        raise ConfigError(f"keepalive {keepalive!r} must be 1..65535 seconds")
     bus = Bus(
         parse_url(url),
         node=node,

@@ -90,8 +90,8 @@ def load_plugin(name: str) -> type[DriverPlugin]:
         raise DriverError(f"unknown driver {name!r}: registered drivers are {known}")
     try:
         plugin = eps[name].load()
-    except ImportError as exc:
-        raise DriverError(f"driver {name!r} cannot be loaded: {exc}") from exc
+    except (ImportError, AttributeError) as exc:  # a missing module, or a missing class in it
+        raise DriverError(f"driver {name!r} ({eps[name].value}) cannot be loaded: {exc}") from exc
     return plugin  # type: ignore[no-any-return]
 
 
