@@ -43,6 +43,12 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def percentile(sorted_values: list[float], q: float) -> float:
+    """The q-th percentile (nearest rank) of already sorted values."""
+    k = max(0, min(len(sorted_values) - 1, round(q / 100 * len(sorted_values) + 0.5) - 1))
+    return sorted_values[k]
+
+
 # --------------------------------------------------------------------------- the scenes
 
 def prepare_scenes(folder: Path, fps: float, hold: float) -> list[str]:
@@ -149,6 +155,7 @@ class Monitor:
         self.views = {r: RobotView(r) for r in ROBOTS}
         self.status: dict[str, str] = {}
         self.model_msgs = 0
+        self.model_latency_ms: list[float] = []
         self.raw_seen: Counter[str] = Counter()
         self._faces = icub_faces()
         self._colours = pepper_colours()
@@ -170,6 +177,7 @@ class Monitor:
                 v.last_decision = msg
             else:
                 self.model_msgs += 1
+                self.model_latency_ms.append((now_us() - msg.stamp) / 1000)
                 self.raw_seen[(msg.raw if msg.raw is not None else msg.category).name.lower()] += 1
 
     def _on_status(self, topic: str, msg: Any) -> None:
@@ -244,11 +252,17 @@ class Monitor:
                     "decisions": v.decisions,
                     "latency_ms": {
                         "p50": round(statistics.median(lat), 1) if lat else None,
+                        "p99": round(percentile(lat, 99), 1) if lat else None,
                         "max": round(lat[-1], 1) if lat else None,
                         "n": len(lat),
+                        "all": [round(x, 2) for x in lat],
                     },
                 }
+            mlat = sorted(self.model_latency_ms)
+            model_lat = {"p50": round(statistics.median(mlat), 1) if mlat else None,
+                         "p99": round(percentile(mlat, 99), 1) if mlat else None, "n": len(mlat)}
             return {"seconds": round(seconds, 1), "robots": robots, "model_expressions": self.model_msgs,
+                    "model_latency_ms": model_lat,
                     "model_raw": dict(self.raw_seen), "status": dict(self.status), "pictures": self.snapshots}
 
 
@@ -263,6 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--source", default=None,
                    help="camera source: default the bundled photographs; 0 for a webcam, or a file, folder, URL")
     p.add_argument("--fps", type=float, default=10.0, help="camera frames per second (default 10)")
+    p.add_argument("--camera-size", default="640x480", metavar="WxH",
+                   help="the camera's frame size (default 640x480, Pepper's; the model gets 320x240)")
     p.add_argument("--hold", type=float, default=3.0, help="seconds each bundled photo is shown (default 3)")
     p.add_argument("--no-table", action="store_true", help="print a line per second instead of a live table")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -278,6 +294,15 @@ def main(argv: list[str]) -> int:
     if args.seconds <= 0 or args.fps <= 0 or args.hold <= 0:
         print("ferhal demo: --seconds, --fps and --hold must be positive", file=sys.stderr)
         return 2
+    try:
+        cam_w, cam_h = (int(x) for x in args.camera_size.lower().split("x"))
+        if not (1 <= cam_w <= 16384 and 1 <= cam_h <= 16384):
+            raise ValueError
+    except ValueError:
+        print(f"ferhal demo: --camera-size {args.camera_size!r}: expected WIDTHxHEIGHT, e.g. 320x240",
+              file=sys.stderr)
+        return 2
+    args.cam_w, args.cam_h = cam_w, cam_h
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -324,7 +349,7 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
     text = (files("ferhal") / "data" / "demo.toml").read_text(encoding="utf-8")
     topo = parse_topology(text, "demo.toml", {
         "broker_port": str(broker_port), "source": source, "fps": f"{args.fps:g}", "tty": str(tty),
-        "pepper_url": pepper_mock.url,
+        "pepper_url": pepper_mock.url, "cam_width": str(args.cam_w), "cam_height": str(args.cam_h),
     })
     runners: list[NodeRunner] = []
     bus = None

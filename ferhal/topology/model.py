@@ -248,6 +248,8 @@ def _typed(v: Any, fspec: dict[str, Any], where: str) -> Any:
     elif t == "bool":
         ok = isinstance(v, bool)
     elif t == "size":
+        if isinstance(v, list):  # ${variables} substituted into a size give digit strings
+            v = [int(x) if isinstance(x, str) and x.isdigit() else x for x in v]
         ok = (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and
                                                            1 <= x <= 16384 for x in v))
         v = tuple(v) if ok else v
