@@ -37,26 +37,15 @@ def _enum_arg(cls: type) -> Callable[[str], Any]:
     return parse
 
 
-def _floats(n: int) -> Callable[[str], list[float]]:
-    def parse(text: str) -> list[float]:
+def _numbers(n: int, cast: Callable[[str], Any], what: str) -> Callable[[str], list[Any]]:
+    """An argparse type for ``n`` comma-separated numbers made with ``cast``."""
+
+    def parse(text: str) -> list[Any]:
         parts = [p for p in text.replace(",", " ").split() if p]
         if len(parts) != n:
-            raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {len(parts)}")
+            raise argparse.ArgumentTypeError(f"expected {n} comma-separated {what}, got {len(parts)}")
         try:
-            return [float(p) for p in parts]
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-
-    return parse
-
-
-def _ints(n: int) -> Callable[[str], list[int]]:
-    def parse(text: str) -> list[int]:
-        parts = [p for p in text.replace(",", " ").split() if p]
-        if len(parts) != n:
-            raise argparse.ArgumentTypeError(f"expected {n} comma-separated integers, got {len(parts)}")
-        try:
-            return [int(p) for p in parts]
+            return [cast(p) for p in parts]
         except ValueError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
 
@@ -75,11 +64,11 @@ def _encode_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("expression", parents=[common], help="an expression message (kind 1)")
     e.add_argument("--category", type=_enum_arg(Expression), required=True, help="name or code, e.g. happy")
     e.add_argument("--confidence", type=float)
-    e.add_argument("--scores", type=_floats(8), help="8 comma-separated probabilities")
-    e.add_argument("--votes", type=_ints(8), help="8 comma-separated vote counts")
+    e.add_argument("--scores", type=_numbers(8, float, "numbers"), help="8 comma-separated probabilities")
+    e.add_argument("--votes", type=_numbers(8, int, "integers"), help="8 comma-separated vote counts")
     e.add_argument("--valence", type=float)
     e.add_argument("--arousal", type=float)
-    e.add_argument("--face", type=_ints(4), help="x,y,w,h")
+    e.add_argument("--face", type=_numbers(4, int, "integers"), help="x,y,w,h")
     e.add_argument("--frame", type=int, help="seq of the frame it was inferred from")
     e.add_argument("--raw", type=_enum_arg(Expression), help="per-frame category before smoothing")
     s = sub.add_parser("status", parents=[common], help="a status message (kind 3)")

@@ -101,7 +101,7 @@ def icub_faces() -> dict[tuple[int, int, int], Expression]:
     from ferhal.drivers.icub_face_serial import default_emotions, default_mapping, face_codes
 
     mapping, emotions = default_mapping(), default_emotions()
-    out = {}
+    out: dict[tuple[int, int, int], Expression] = {}
     for e in Expression:
         c = face_codes(e, mapping, emotions)
         out.setdefault((c.get("L", -1), c.get("R", -1), c.get("M", -1)), e)
@@ -362,6 +362,7 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
             if node == "pc-a":
                 bus = ferhal.connect(topo.broker, node="demo")
                 monitor = Monitor(bus, icub_mock, pepper_mock, out)
+        assert monitor is not None  # made once pc-a (the broker) was up
         say(f"broker {topo.broker}; iCub face board on {icub_mock.path}; Pepper NAOqi at {pepper_mock.url}")
         live = sys.stdout.isatty() and not args.no_table and not args.quiet
         shown_lines = 0
@@ -380,7 +381,7 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
             elif not args.quiet and elapsed - last_line >= 1.0:
                 last_line = elapsed
                 v = monitor.views
-                icub_now, pepper_now = (v[r].shown.label if v[r].shown is not None else "-" for r in ROBOTS)
+                icub_now, pepper_now = (_label(v[r].shown) for r in ROBOTS)
                 say(f"{elapsed:5.1f} s  icub: {icub_now:<9} pepper: {pepper_now:<9} "
                     f"model: {monitor.model_msgs} expressions")
             stop.wait(0.1)
@@ -401,6 +402,10 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     print(_summary_text(summary, out))
     return 0
+
+
+def _label(e: Expression | None) -> str:
+    return e.label if e is not None else "-"
 
 
 def _summary_text(s: dict[str, Any], out: Path) -> str:

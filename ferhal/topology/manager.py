@@ -106,7 +106,7 @@ class ExpressionManager:
             self.mirror.listen("decide")
             self.ready.set()
             while not stop.is_set():
-                decision = self.decide(timeout=0.25)
+                decision = self.decide(timeout=0.25)  # type: ignore[call-arg]  # receiving: no argument
                 if decision is not None:
                     self.emit(decision)
         self.mirror.close()

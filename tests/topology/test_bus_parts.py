@@ -6,10 +6,10 @@ import threading
 
 import cv2
 import numpy as np
+from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage
 
 import ferhal
 from ferhal import Expression
-from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage
 from ferhal.topology.forward import Forward, RateLimit, transform_frame
 from ferhal.topology.manager import ExpressionManager
 from ferhal.topology.mirror import Mirror, mirrored
