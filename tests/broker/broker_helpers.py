@@ -96,9 +96,7 @@ def _stop(b: BrokerProc) -> None:
             b.proc.wait(5)
 
 
-def start_ferhal(
-    tmp: Path, config: str | None = None, args: tuple[str, ...] = (), tls: bool = False
-) -> BrokerProc:
+def start_ferhal(tmp: Path, config: str | None = None, args: tuple[str, ...] = (), tls: bool = False) -> BrokerProc:
     """Start ferhal-broker on a free port; ``config`` is TOML text (port added by this helper)."""
     port = free_port()
     tls_port = free_port() if tls else None

@@ -207,17 +207,13 @@ def test_fuzz_every_first_byte(first: int, body: bytes) -> None:
         pass
 
 
-_topic = st.text(
-    st.characters(blacklist_characters="+#\x00", blacklist_categories=("Cs",)), min_size=1, max_size=40
-)
+_topic = st.text(st.characters(blacklist_characters="+#\x00", blacklist_categories=("Cs",)), min_size=1, max_size=40)
 
 
 @settings(max_examples=300, deadline=None)
 @given(_topic, st.binary(max_size=1000), st.integers(0, 2), st.booleans(), st.integers(1, 65535))
 def test_publish_round_trip_property(topic: str, payload: bytes, qos: int, retain: bool, pid: int) -> None:
-    p = codec.Publish(
-        topic, payload, qos=qos, retain=retain, dup=bool(qos) and retain, packet_id=pid if qos else None
-    )
+    p = codec.Publish(topic, payload, qos=qos, retain=retain, dup=bool(qos) and retain, packet_id=pid if qos else None)
     assert _decode_one(encode(p)) == p
 
 

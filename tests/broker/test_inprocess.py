@@ -8,9 +8,7 @@ from pathlib import Path
 from ferhal.broker import Broker, BrokerConfig, codec
 
 
-async def _read(
-    reader: asyncio.StreamReader, dec: codec.StreamDecoder, pending: list[codec.Packet]
-) -> codec.Packet:
+async def _read(reader: asyncio.StreamReader, dec: codec.StreamDecoder, pending: list[codec.Packet]) -> codec.Packet:
     while not pending:
         data = await asyncio.wait_for(reader.read(65536), 10)
         assert data, "closed"

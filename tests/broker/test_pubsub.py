@@ -212,9 +212,7 @@ def test_persistent_session_keeps_subscriptions_and_queued_messages(broker, paho
     got = again.expect(5)
     # Order is guaranteed per QoS level (spec 4.6); paho hands QoS 2 messages over only after PUBREL.
     for q in (1, 2):
-        assert [m.payload for m in got if m.qos == q] == [
-            f"q{i}".encode() for i in range(5) if 1 + i % 2 == q
-        ]
+        assert [m.payload for m in got if m.qos == q] == [f"q{i}".encode() for i in range(5) if 1 + i % 2 == q]
     pub.publish(t, b"live", qos=1)  # the subscription survived too
     assert again.expect(1)[0].payload == b"live"
     again.disconnect()

@@ -179,9 +179,19 @@ def test_silent_client_is_closed_after_connect_timeout(ferhal_factory, paho_fact
 
 def test_connection_limit_answers_server_unavailable(ferhal_factory) -> None:
     b = ferhal_factory("[limits]\nmax_connections = 3\n")
-    keep = [Raw(b.port) for _ in range(3)]
-    for i, r in enumerate(keep):
-        assert r.connect(f"k{i}").return_code == 0
+    keep: list[Raw] = []
+
+    def one_more() -> bool:
+        # The start-up probe's connection may still count for a moment: retry until a slot is ours.
+        r = Raw(b.port)
+        if r.connect(f"k{len(keep)}").return_code == 0:
+            keep.append(r)
+            return True
+        r.close()
+        return False
+
+    for _ in range(3):
+        wait_for(one_more, what="a connection slot")
     extra = Raw(b.port)
     extra.send_packet(codec.Connect(client_id="extra"))
     assert extra.read() == codec.Connack(codec.ConnackCode.SERVER_UNAVAILABLE, False)

@@ -172,16 +172,12 @@ def _make_cert(tmp: Path) -> tuple[Path, Path]:
         .serial_number(x509.random_serial_number())
         .not_valid_before(now - datetime.timedelta(hours=1))
         .not_valid_after(now + datetime.timedelta(days=2))
-        .add_extension(
-            x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False
-        )
+        .add_extension(x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
         .sign(k, hashes.SHA256())
     )
     cert.write_bytes(c.public_bytes(serialization.Encoding.PEM))
     key.write_bytes(
-        k.private_bytes(
-            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
-        )
+        k.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
     )
     return cert, key
 
@@ -229,9 +225,7 @@ def test_bad_config_exits_with_one_line(tmp_path: Path, text: str, rule: str) ->
 
 def test_port_in_use_exits_nonzero(ferhal_factory) -> None:
     b = ferhal_factory()
-    r = subprocess.run(
-        broker_command() + ["--port", str(b.port)], capture_output=True, text=True, timeout=DEADLINE
-    )
+    r = subprocess.run(broker_command() + ["--port", str(b.port)], capture_output=True, text=True, timeout=DEADLINE)
     assert r.returncode == 1 and "cannot listen" in r.stderr
 
 

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ferhal.broker.codec import MalformedPacket
 from ferhal.broker.topics import covers, filter_error, matches, validate_topic_name
@@ -66,3 +70,31 @@ def test_invalid_topic_names(topic: str) -> None:
 )
 def test_covers(pattern: str, flt: str, expected: bool) -> None:
     assert covers(pattern, flt) is expected
+
+
+_level = st.sampled_from(["a", "b", "", "$x", "sport"])
+
+
+def _oracle(flt: str, topic: str) -> bool:
+    """Spec 4.7 as a regular expression, independent of the implementation under test."""
+    if topic.startswith("$") and flt[:1] in ("+", "#"):
+        return False
+    parts = []
+    for i, level in enumerate(flt.split("/")):
+        if level == "#":
+            # 'a/#' matches 'a' and 'a/...'; '#' alone matches everything
+            return re.fullmatch("/".join(parts) + ("(/.*)?" if parts else ".*"), topic) is not None
+        parts.append("[^/]*" if level == "+" else re.escape(level))
+        del i
+    return re.fullmatch("/".join(parts), topic) is not None
+
+
+@settings(max_examples=2000, deadline=None)
+@given(
+    st.lists(st.one_of(_level, st.just("+")), min_size=1, max_size=4).map("/".join).filter(bool)
+    | st.lists(st.one_of(_level, st.just("+")), max_size=3).map(lambda ls: "/".join([*ls, "#"])).filter(bool),
+    st.lists(_level, min_size=1, max_size=5).map("/".join).filter(bool),
+)
+def test_matches_agrees_with_a_regex_oracle(flt: str, topic: str) -> None:
+    assert filter_error(flt) is None
+    assert matches(flt, topic) is _oracle(flt, topic)
