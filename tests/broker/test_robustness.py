@@ -266,3 +266,27 @@ def test_slow_subscriber_drops_oldest_qos0_and_does_not_slow_others(ferhal_facto
 
     assert dropped() > 0
     slow.close()
+
+
+def test_offline_queue_is_bounded_and_keeps_the_oldest(ferhal_factory, paho_factory) -> None:
+    b = ferhal_factory("[limits]\nmax_queued_messages = 5\n[sys]\ninterval = 0.2\n")
+    t = uid("offq")
+    cid = uid("off")
+    c = paho_factory(b.port, client_id=cid, clean=False)
+    c.connect()
+    c.subscribe((t, 1))
+    c.disconnect()
+    pub = paho_factory(b.port)
+    pub.connect()
+    for i in range(12):
+        pub.publish(t, f"m{i}".encode(), qos=1)
+    back = paho_factory(b.port, client_id=cid, clean=False)
+    assert back.connect() == (0, True)
+    assert [m.payload for m in back.expect(5)] == [f"m{i}".encode() for i in range(5)]
+    pub.publish(t, b"live", qos=1)
+    assert back.expect(1)[0].payload == b"live"  # nothing else was queued before it
+    stats = paho_factory(b.port)
+    stats.connect()
+    stats.subscribe(("$SYS/broker/messages/dropped", 0))
+    while int(stats.expect(1)[0].payload) < 7:
+        pass
