@@ -290,3 +290,33 @@ def test_offline_queue_is_bounded_and_keeps_the_oldest(ferhal_factory, paho_fact
     stats.subscribe(("$SYS/broker/messages/dropped", 0))
     while int(stats.expect(1)[0].payload) < 7:
         pass
+
+
+def test_client_that_never_reads_is_not_read_either(ferhal_factory, paho_factory) -> None:
+    """Backpressure: a client flooding PUBREL (each answered by PUBCOMP) without reading gets stalled
+    by TCP once its answers back up, instead of growing the broker's memory."""
+    b = ferhal_factory()
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+    s.connect(("127.0.0.1", b.port))
+    try:
+        s.sendall(codec.encode(codec.Connect(client_id=uid("flood"))))
+        chunk = codec.encode(codec.Pubrel(1)) * 16384
+        limit, sent = 48 * 2**20, 0
+        s.settimeout(3)
+        try:
+            while sent < limit:
+                s.sendall(chunk)
+                sent += len(chunk)
+        except TimeoutError:
+            pass
+        assert sent < limit // 2, f"the broker read {sent / 2**20:.0f} MiB from a client that reads nothing"
+        ok = paho_factory(b.port)
+        ok.connect()
+        t = uid("bp")
+        ok.subscribe((t, 1))
+        ok.publish(t, b"still here", qos=1)
+        assert ok.expect(1)[0].payload == b"still here"
+    finally:
+        s.close()
