@@ -66,9 +66,7 @@ def hash_password(password: bytes, n: int = SCRYPT_N, r: int = SCRYPT_R, p: int 
 
 def _check_user(user: str) -> None:
     if not user or ":" in user or "\n" in user or "\r" in user or user.startswith("#"):
-        raise ConfigError(
-            f"user name {user!r}: must be non-empty, without ':' or line breaks, not starting with '#'"
-        )
+        raise ConfigError(f"user name {user!r}: must be non-empty, without ':' or line breaks, not starting with '#'")
 
 
 def parse_password_file(text: str, where: str = "users file") -> dict[str, PasswordHash]:

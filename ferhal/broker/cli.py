@@ -105,9 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ferhal-broker: TLS certificate/key not usable: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:
-        print(
-            f"ferhal-broker: cannot listen on {cfg.host}:{cfg.port}: {exc.strerror or exc}", file=sys.stderr
-        )
+        print(f"ferhal-broker: cannot listen on {cfg.host}:{cfg.port}: {exc.strerror or exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         pass

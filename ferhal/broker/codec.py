@@ -456,9 +456,7 @@ def _decode_subscribe(r: _Reader) -> Subscribe:
             raise MalformedPacket("SUBSCRIBE topic filter: empty (spec 4.7.3)")
         q = r.u8("requested QoS")
         if q & 0xFC:
-            raise MalformedPacket(
-                f"SUBSCRIBE requested QoS: byte {q:#04x}, bits 7-2 reserved (spec MQTT-3-8.3-4)"
-            )
+            raise MalformedPacket(f"SUBSCRIBE requested QoS: byte {q:#04x}, bits 7-2 reserved (spec MQTT-3-8.3-4)")
         if q == 3:
             raise MalformedPacket("SUBSCRIBE requested QoS: 3 is not valid (spec MQTT-3-8.3-4)")
         topics.append((t, q))
@@ -513,9 +511,7 @@ def _frame(first: int, body: bytes) -> bytes:
     return bytes((first,)) + encode_remaining_length(len(body)) + body
 
 
-def encode_publish(
-    topic: bytes, payload: bytes, qos: int, retain: bool, dup: bool, packet_id: int | None
-) -> bytes:
+def encode_publish(topic: bytes, payload: bytes, qos: int, retain: bool, dup: bool, packet_id: int | None) -> bytes:
     """Encode PUBLISH from a pre-encoded length-prefixed topic (the broker's hot path)."""
     first = 0x30 | (qos << 1) | (1 if retain else 0) | (8 if dup else 0)
     if qos:
@@ -573,9 +569,7 @@ def encode(packet: Packet) -> bytes:
     if isinstance(packet, Unsubscribe):
         if not packet.topics:
             raise MalformedPacket("UNSUBSCRIBE: no topic filter")
-        body = struct.pack("!H", packet.packet_id) + b"".join(
-            encode_string(t, "topic filter") for t in packet.topics
-        )
+        body = struct.pack("!H", packet.packet_id) + b"".join(encode_string(t, "topic filter") for t in packet.topics)
         return _frame(0xA2, body)
     if isinstance(packet, Connect):
         return _encode_connect(packet)
@@ -597,7 +591,5 @@ def _encode_connect(c: Connect) -> bytes:
     if c.password is not None:
         flags |= 0x40
         payload.append(_encode_bytes(c.password, "password"))
-    head = encode_string(c.protocol_name, "protocol name") + struct.pack(
-        "!BBH", c.protocol_level, flags, c.keep_alive
-    )
+    head = encode_string(c.protocol_name, "protocol name") + struct.pack("!BBH", c.protocol_level, flags, c.keep_alive)
     return _frame(0x10, head + b"".join(payload))

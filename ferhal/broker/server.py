@@ -267,9 +267,7 @@ class Connection(asyncio.Protocol):
     def _dispatch(self, p: codec.Packet) -> None:
         if not self.connected:
             if not isinstance(p, codec.Connect):
-                raise MalformedPacket(
-                    f"first packet: {type(p).__name__.upper()}, must be CONNECT (spec MQTT-3.1.0-1)"
-                )
+                raise MalformedPacket(f"first packet: {type(p).__name__.upper()}, must be CONNECT (spec MQTT-3.1.0-1)")
             self._on_connect(p)
             return
         s = self.session
@@ -342,15 +340,11 @@ class Connection(asyncio.Protocol):
     def _on_connect(self, c: codec.Connect) -> None:
         b = self.broker
         if c.protocol_level != codec.PROTOCOL_LEVEL:
-            self._refuse(
-                ConnackCode.BAD_PROTOCOL_VERSION, f"protocol level {c.protocol_level}, only 4 is spoken"
-            )
+            self._refuse(ConnackCode.BAD_PROTOCOL_VERSION, f"protocol level {c.protocol_level}, only 4 is spoken")
             return
         if self.refuse:
             b.stats.connections_refused += 1
-            self._refuse(
-                ConnackCode.SERVER_UNAVAILABLE, f"connection limit {b.config.max_connections} reached"
-            )
+            self._refuse(ConnackCode.SERVER_UNAVAILABLE, f"connection limit {b.config.max_connections} reached")
             return
         if not c.client_id:
             if not c.clean_session:
