@@ -232,6 +232,9 @@ class Connection(asyncio.Protocol):
         limit = self.broker.config.max_packet_size
         try:
             while not self.closing and not self.busy:
+                if not self.connected and pos < len(buf) and buf[pos] != 0x10:
+                    # Refuse at the first byte: no need to wait for the body of what cannot be CONNECT.
+                    raise MalformedPacket(f"first packet: header byte {buf[pos]:#04x}, must be CONNECT (0x10)")
                 hdr = parse_fixed_header(buf, pos)
                 if hdr is None:
                     break

@@ -90,7 +90,7 @@ BAD_CONNECT = {
     "connect-length-too-long": b"\x10\x0e\x00\x04MQTT\x04\x02\x00\x3c\x00\x01cX",
     "connect-bad-flags-in-header": b"\x1f\x0d\x00\x04MQTT\x04\x02\x00\x3c\x00\x01c",
     "connect-invalid-utf8-client-id": b"\x10\x0e\x00\x04MQTT\x04\x02\x00\x3c\x00\x02\xc3\x28",
-    "garbage": b"GET / HTTP/1.1\r\n\r\n",
+    "garbage": b"GET / HTTP/1.1\r\nHost: localhost\r\nUser-Agent: test\r\n\r\n",  # 0x47: type 4, len 32
 }
 
 
