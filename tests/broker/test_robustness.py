@@ -90,7 +90,7 @@ BAD_CONNECT = {
     "connect-length-too-long": b"\x10\x0e\x00\x04MQTT\x04\x02\x00\x3c\x00\x01cX",
     "connect-bad-flags-in-header": b"\x1f\x0d\x00\x04MQTT\x04\x02\x00\x3c\x00\x01c",
     "connect-invalid-utf8-client-id": b"\x10\x0e\x00\x04MQTT\x04\x02\x00\x3c\x00\x02\xc3\x28",
-    "garbage": b"GET / HTTP/1.1\r\n\r\n",
+    "garbage": b"GET / HTTP/1.1\r\nHost: localhost\r\nUser-Agent: test\r\n\r\n",  # 0x47: type 4, len 32
 }
 
 
@@ -179,9 +179,19 @@ def test_silent_client_is_closed_after_connect_timeout(ferhal_factory, paho_fact
 
 def test_connection_limit_answers_server_unavailable(ferhal_factory) -> None:
     b = ferhal_factory("[limits]\nmax_connections = 3\n")
-    keep = [Raw(b.port) for _ in range(3)]
-    for i, r in enumerate(keep):
-        assert r.connect(f"k{i}").return_code == 0
+    keep: list[Raw] = []
+
+    def one_more() -> bool:
+        # The start-up probe's connection may still count for a moment: retry until a slot is ours.
+        r = Raw(b.port)
+        if r.connect(f"k{len(keep)}").return_code == 0:
+            keep.append(r)
+            return True
+        r.close()
+        return False
+
+    for _ in range(3):
+        wait_for(one_more, what="a connection slot")
     extra = Raw(b.port)
     extra.send_packet(codec.Connect(client_id="extra"))
     assert extra.read() == codec.Connack(codec.ConnackCode.SERVER_UNAVAILABLE, False)
@@ -256,3 +266,57 @@ def test_slow_subscriber_drops_oldest_qos0_and_does_not_slow_others(ferhal_facto
 
     assert dropped() > 0
     slow.close()
+
+
+def test_offline_queue_is_bounded_and_keeps_the_oldest(ferhal_factory, paho_factory) -> None:
+    b = ferhal_factory("[limits]\nmax_queued_messages = 5\n[sys]\ninterval = 0.2\n")
+    t = uid("offq")
+    cid = uid("off")
+    c = paho_factory(b.port, client_id=cid, clean=False)
+    c.connect()
+    c.subscribe((t, 1))
+    c.disconnect()
+    pub = paho_factory(b.port)
+    pub.connect()
+    for i in range(12):
+        pub.publish(t, f"m{i}".encode(), qos=1)
+    back = paho_factory(b.port, client_id=cid, clean=False)
+    assert back.connect() == (0, True)
+    assert [m.payload for m in back.expect(5)] == [f"m{i}".encode() for i in range(5)]
+    pub.publish(t, b"live", qos=1)
+    assert back.expect(1)[0].payload == b"live"  # nothing else was queued before it
+    stats = paho_factory(b.port)
+    stats.connect()
+    stats.subscribe(("$SYS/broker/messages/dropped", 0))
+    while int(stats.expect(1)[0].payload) < 7:
+        pass
+
+
+def test_client_that_never_reads_is_not_read_either(ferhal_factory, paho_factory) -> None:
+    """Backpressure: a client flooding PUBREL (each answered by PUBCOMP) without reading gets stalled
+    by TCP once its answers back up, instead of growing the broker's memory."""
+    b = ferhal_factory()
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+    s.connect(("127.0.0.1", b.port))
+    try:
+        s.sendall(codec.encode(codec.Connect(client_id=uid("flood"))))
+        chunk = codec.encode(codec.Pubrel(1)) * 16384
+        limit, sent = 48 * 2**20, 0
+        s.settimeout(3)
+        try:
+            while sent < limit:
+                s.sendall(chunk)
+                sent += len(chunk)
+        except TimeoutError:
+            pass
+        assert sent < limit // 2, f"the broker read {sent / 2**20:.0f} MiB from a client that reads nothing"
+        ok = paho_factory(b.port)
+        ok.connect()
+        t = uid("bp")
+        ok.subscribe((t, 1))
+        ok.publish(t, b"still here", qos=1)
+        assert ok.expect(1)[0].payload == b"still here"
+    finally:
+        s.close()
