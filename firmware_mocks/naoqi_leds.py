@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 import time
+import weakref
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -49,6 +50,18 @@ class CallRecord:
     method: str
     args: tuple[Any, ...]
     error: str | None = None
+
+
+def _wait_released(ref: Callable[[], Any], timeout: float = 2.0) -> None:
+    """Wait (bounded) until libqi has let go of a Python object it held.
+
+    libqi frees the Python objects behind a closed session on its own threads a moment later; if the
+    interpreter is finalising by then, qi_python aborts the process ("terminate called without an
+    active exception"). Waiting here keeps a stop() followed by exit safe.
+    """
+    deadline = time.monotonic() + timeout
+    while ref() is not None and time.monotonic() < deadline:
+        time.sleep(0.002)
 
 
 class _Completer:
@@ -191,6 +204,7 @@ class NaoqiLedsMock:
         self._session: Any = None
         self._completer: _Completer | None = None
         self._service_class = _make_service_class(self._qi)
+        self._service_ref: Callable[[], Any] = lambda: None
 
     # -- lifecycle --------------------------------------------------------------------------------
 
@@ -210,7 +224,10 @@ class NaoqiLedsMock:
         session = self._qi.Session()
         try:
             session.listenStandalone(f"tcp://{self.host}:{self.port}")
-            session.registerService(SERVICE, self._service_class(self))
+            service = self._service_class(self)
+            session.registerService(SERVICE, service)
+            self._service_ref = weakref.ref(service)
+            del service
         except Exception as exc:
             try:
                 session.close()
@@ -239,6 +256,8 @@ class NaoqiLedsMock:
             log.info("ALLeds mock on %s stopped", self.url)
         if completer is not None:
             completer.close()
+        del session
+        _wait_released(self._service_ref)
 
     def restart(self, keep_state: bool = False) -> str:
         """Stop, then start again on the same port; the LEDs reset to default unless ``keep_state``."""

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
+import weakref
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -55,20 +58,40 @@ def normalise_url(url: str) -> str:
 
 
 class _Link:
-    """One live connection: a qi session and its ALLeds proxy."""
+    """One live connection: a qi session, its ALLeds proxy, and the Python callbacks handed to libqi."""
 
     def __init__(self, session: Any, leds: Any, groups: list[str]) -> None:
         self.session = session
         self.leds = leds
         self.groups = groups
         self.alive = True
+        self.signal_link: Any = None
+        self._handed: weakref.WeakSet[Callable[..., None]] = weakref.WeakSet()
 
-    def close(self) -> None:
+    def hand(self, callback: Callable[..., None]) -> Callable[..., None]:
+        """Remember (weakly) a callback given to libqi, so that close() can wait for qi to drop it."""
+        self._handed.add(callback)
+        return callback
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Close the session, then wait (bounded) until libqi has dropped our callbacks.
+
+        libqi frees them on its own threads a moment after close; if the interpreter is finalising
+        by then, qi_python aborts the process. Waiting here keeps close() followed by exit safe.
+        """
         self.alive = False
+        try:
+            if self.signal_link is not None:
+                self.session.disconnected.disconnect(self.signal_link)
+        except Exception as exc:
+            log.debug("disconnecting the signal: %s", exc)
         try:
             self.session.close()
         except Exception as exc:  # closing a dead session may complain; nothing to do about it
             log.debug("closing qi session: %s", exc)
+        deadline = time.monotonic() + timeout
+        while len(self._handed) and time.monotonic() < deadline:
+            time.sleep(0.002)
 
 
 class PepperLeds(Driver):
@@ -194,7 +217,9 @@ class PepperLeds(Driver):
                 f"(listGroups: {', '.join(sorted(groups))})"
             )
         link = _Link(session, leds, groups)
-        session.disconnected.connect(lambda reason, link=link: self._on_disconnected(link, str(reason)))
+        link.signal_link = session.disconnected.connect(
+            link.hand(lambda reason, link=link: self._on_disconnected(link, str(reason)))
+        )
         if not session.isConnected():  # went away between connect and the signal hook
             self._on_disconnected(link, "disconnected while connecting")
         return link
@@ -208,7 +233,7 @@ class PepperLeds(Driver):
             except Exception as exc:
                 self._on_call_error(link, call, str(exc))
                 continue
-            future.addCallback(lambda f, call=call: self._on_done(link, call, f))
+            future.addCallback(link.hand(lambda f, call=call: self._on_done(link, call, f)))
 
     def _on_done(self, link: _Link, call: LedCall, future: Any) -> None:
         if future.hasError():
