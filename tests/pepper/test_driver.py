@@ -109,8 +109,8 @@ def test_robot_going_away_and_back_is_survived(mock: NaoqiLedsMock, open_pepper)
     assert d.stats["reconnects"] == 1
     base = mock.call_count
     d.show("sad")  # and it keeps working
-    assert wait_until(lambda: mock.colour("FaceLeds") == 0x0000FF)
-    assert mock.call_count == base + 2
+    assert wait_until(lambda: mock.colour("FaceLeds") == mock.colour("ChestLeds") == 0x0000FF)
+    assert mock.wait_for_calls(base + 2, timeout=10) and mock.call_count == base + 2
 
 
 def test_restart_restores_the_colour_it_shows(mock: NaoqiLedsMock, open_pepper) -> None:
