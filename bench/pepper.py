@@ -14,8 +14,9 @@ import argparse
 import statistics
 import time
 
-import ferhal
 from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
+
+import ferhal
 
 COLOURS = {ferhal.Expression.HAPPY: 0x00FF00, ferhal.Expression.SAD: 0x0000FF}
 
