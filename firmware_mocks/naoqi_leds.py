@@ -393,7 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
     p.add_argument("--port", type=int, default=0, help="TCP port (default 0: a free port; NAOqi uses 9559)")
-    p.add_argument("--png-dir", type=Path, default=None, help="write DIR/pepper.png after each change")
+    p.add_argument("--png-dir", type=Path, default=None, metavar="DIR", help="write DIR/pepper.png after each change")
     g = p.add_mutually_exclusive_group()
     g.add_argument("-v", "--verbose", action="store_true", help="log every call")
     g.add_argument("-q", "--quiet", action="store_true", help="log only errors")

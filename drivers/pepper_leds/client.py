@@ -114,6 +114,10 @@ class PepperLeds(Driver):
         self.config = config if config is not None else LedConfig()
         self.timeout = float(timeout)
         self._backoff = (float(backoff[0]), float(backoff[1]))
+        if not self.timeout > 0:
+            raise ConfigError(f"timeout: {timeout!r} must be a number of seconds > 0")
+        if not 0 < self._backoff[0] <= self._backoff[1]:
+            raise ConfigError(f"backoff: {backoff!r} must be (first, max) seconds with 0 < first <= max")
         self._send_lock = threading.Lock()  # orders whole shows/restores on the wire
         self._state_lock = threading.Lock()  # guards the fields below; held only briefly
         self._planner = LedPlanner(self.config)
@@ -171,18 +175,6 @@ class PepperLeds(Driver):
         """The colour 0x00RRGGBB the LEDs should show (None before the first show)."""
         with self._state_lock:
             return self._desired
-
-    def wait_online(self, timeout: float) -> bool:
-        """Wait up to ``timeout`` s for the link to be up; True if it is."""
-        deadline = threading.Event()
-        step = 0.02
-        waited = 0.0
-        while waited < timeout:
-            if self.status[0] == ONLINE:
-                return True
-            deadline.wait(step)
-            waited += step
-        return self.status[0] == ONLINE
 
     # -- I/O --------------------------------------------------------------------------------------
 

@@ -181,6 +181,10 @@ def test_bad_palette_and_options_fail_the_open(mock: NaoqiLedsMock, tmp_path) ->
         ferhal.open_driver("pepper", url=mock.url, intensity=2)
     with pytest.raises(ConfigError, match="colour"):
         ferhal.open_driver("pepper", url=mock.url, colour="red")
+    with pytest.raises(ConfigError, match="backoff"):
+        ferhal.open_driver("pepper", url=mock.url, backoff=(1.0, 0.5))
+    with pytest.raises(ConfigError, match="timeout"):
+        ferhal.open_driver("pepper", url=mock.url, timeout=0)
 
 
 def test_context_manager_and_closed_driver(mock: NaoqiLedsMock) -> None:
