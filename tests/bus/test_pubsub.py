@@ -230,3 +230,39 @@ def test_threads_publish_concurrently(broker, closing, wait_for) -> None:
     wait_for(lambda: len(got.got) == 200, what="200 messages from 4 threads")
     for k in range(4):  # per-topic order is kept
         assert [m for t, m in got.got if t == f"mt/{k}"] == [f"{k}:{i}".encode() for i in range(50)]
+
+
+@pytest.mark.parametrize("qos", [0, 1])
+def test_close_right_after_publishing_loses_nothing(broker, closing, wait_for, qos) -> None:
+    # paho 2.2 garbles the last packets when DISCONNECT races its writer; close() flushes first.
+    sub = _connect(broker, closing)
+    stream = sub.messages("burst/#", raw=True)
+    for i in range(15):
+        with ferhal.connect(broker.url) as pub:
+            for k in range(4):
+                pub.publish(f"burst/{i}", bytes([k]) * 30, qos=qos)
+    wait_for(lambda: stream.received == 60, what="all 60 messages from 15 short-lived publishers")
+    assert sub.connected and sub.stats.disconnects == 0
+
+
+def test_handler_may_subscribe_and_close_the_bus(broker, closing, wait_for) -> None:
+    sub = _connect(broker, closing)
+    pub = _connect(broker, closing)
+    later = Collector()
+    subscribed = threading.Event()
+
+    def on_a(topic: str, message: object) -> None:
+        sub.subscribe("b", later, raw=True)  # must not wait for SUBACK on the network thread
+        subscribed.set()
+
+    sub.subscribe("a", on_a, raw=True)
+    sub.subscribe("c", lambda t, m: sub.close(), raw=True)
+    pub.publish("a", b"", qos=1)
+    wait_for(subscribed.is_set, what="the handler to subscribe")
+    deadline = time.monotonic() + 10
+    while not later.got and time.monotonic() < deadline:
+        pub.publish("b", b"hi", qos=1)
+        time.sleep(0.05)
+    assert later.got and later.got[0] == ("b", b"hi")
+    pub.publish("c", b"", qos=1)
+    wait_for(lambda: sub.closed and not sub.connected, what="the handler to close the bus")
