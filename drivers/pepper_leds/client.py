@@ -128,6 +128,7 @@ class PepperLeds(Driver):
         self._lost = threading.Event()
         #: counters: calls, call_errors, disconnects, reconnects, connect_failures
         self.stats: Counter[str] = Counter()
+        self._stats_lock = threading.Lock()  # a leaf: nothing else is taken while it is held
         link = self._connect()  # raises: an unreachable robot or unknown groups fail the open
         with self._state_lock:
             self._link = link
@@ -178,6 +179,10 @@ class PepperLeds(Driver):
 
     # -- I/O --------------------------------------------------------------------------------------
 
+    def _count(self, key: str) -> None:
+        with self._stats_lock:
+            self.stats[key] += 1
+
     def _wait(self, future: Any, what: str) -> Any:
         """The value of a qi future within the timeout, or a DriverError naming ``what``."""
         future.wait(int(self.timeout * 1000))
@@ -219,7 +224,7 @@ class PepperLeds(Driver):
     def _issue(self, link: _Link, calls: list[LedCall]) -> None:
         """Send ``calls`` asynchronously; a failure is logged and counted, never raised."""
         for call in calls:
-            self.stats["calls"] += 1
+            self._count("calls")
             try:
                 future = getattr(link.leds, call.method)(*call.args, _async=True)
             except Exception as exc:
@@ -235,7 +240,7 @@ class PepperLeds(Driver):
         if self._closed.is_set() or not link.alive:
             log.debug("ALLeds.%s%r ended with the session: %s", call.method, call.args, reason)
             return
-        self.stats["call_errors"] += 1
+        self._count("call_errors")
         log.warning("ALLeds.%s%r failed: %s", call.method, call.args, reason)
         connected = False
         try:
@@ -257,7 +262,7 @@ class PepperLeds(Driver):
             self._planner.forget()
             if not self._closed.is_set():
                 self._status = (FAULT, f"lost {self.url}: {reason}; reconnecting")
-        self.stats["disconnects"] += 1
+        self._count("disconnects")
         log.warning("lost NAOqi at %s: %s", self.url, reason)
         self._lost.set()
 
@@ -283,7 +288,7 @@ class PepperLeds(Driver):
             try:
                 link = self._connect()
             except FerhalError as exc:
-                self.stats["connect_failures"] += 1
+                self._count("connect_failures")
                 with self._state_lock:
                     if not self._closed.is_set():
                         self._status = (FAULT, f"{exc}; retrying in {delay:.1f} s")
@@ -300,7 +305,7 @@ class PepperLeds(Driver):
                     self._planner.forget()
                     calls = self._planner.plan_colour(self._desired) if self._desired is not None else []
                     self._status = (ONLINE, f"reconnected to {self.url}")
-                self.stats["reconnects"] += 1
+                self._count("reconnects")
                 log.info("reconnected to %s; restoring colour", self.url)
                 self._issue(link, calls)
             return
