@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
+import weakref
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -55,20 +58,40 @@ def normalise_url(url: str) -> str:
 
 
 class _Link:
-    """One live connection: a qi session and its ALLeds proxy."""
+    """One live connection: a qi session, its ALLeds proxy, and the Python callbacks handed to libqi."""
 
     def __init__(self, session: Any, leds: Any, groups: list[str]) -> None:
         self.session = session
         self.leds = leds
         self.groups = groups
         self.alive = True
+        self.signal_link: Any = None
+        self._handed: weakref.WeakSet[Callable[..., None]] = weakref.WeakSet()
 
-    def close(self) -> None:
+    def hand(self, callback: Callable[..., None]) -> Callable[..., None]:
+        """Remember (weakly) a callback given to libqi, so that close() can wait for qi to drop it."""
+        self._handed.add(callback)
+        return callback
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Close the session, then wait (bounded) until libqi has dropped our callbacks.
+
+        libqi frees them on its own threads a moment after close; if the interpreter is finalising
+        by then, qi_python aborts the process. Waiting here keeps close() followed by exit safe.
+        """
         self.alive = False
+        try:
+            if self.signal_link is not None:
+                self.session.disconnected.disconnect(self.signal_link)
+        except Exception as exc:
+            log.debug("disconnecting the signal: %s", exc)
         try:
             self.session.close()
         except Exception as exc:  # closing a dead session may complain; nothing to do about it
             log.debug("closing qi session: %s", exc)
+        deadline = time.monotonic() + timeout
+        while len(self._handed) and time.monotonic() < deadline:
+            time.sleep(0.002)
 
 
 class PepperLeds(Driver):
@@ -91,6 +114,10 @@ class PepperLeds(Driver):
         self.config = config if config is not None else LedConfig()
         self.timeout = float(timeout)
         self._backoff = (float(backoff[0]), float(backoff[1]))
+        if not self.timeout > 0:
+            raise ConfigError(f"timeout: {timeout!r} must be a number of seconds > 0")
+        if not 0 < self._backoff[0] <= self._backoff[1]:
+            raise ConfigError(f"backoff: {backoff!r} must be (first, max) seconds with 0 < first <= max")
         self._send_lock = threading.Lock()  # orders whole shows/restores on the wire
         self._state_lock = threading.Lock()  # guards the fields below; held only briefly
         self._planner = LedPlanner(self.config)
@@ -101,6 +128,7 @@ class PepperLeds(Driver):
         self._lost = threading.Event()
         #: counters: calls, call_errors, disconnects, reconnects, connect_failures
         self.stats: Counter[str] = Counter()
+        self._stats_lock = threading.Lock()  # a leaf: nothing else is taken while it is held
         link = self._connect()  # raises: an unreachable robot or unknown groups fail the open
         with self._state_lock:
             self._link = link
@@ -149,19 +177,11 @@ class PepperLeds(Driver):
         with self._state_lock:
             return self._desired
 
-    def wait_online(self, timeout: float) -> bool:
-        """Wait up to ``timeout`` s for the link to be up; True if it is."""
-        deadline = threading.Event()
-        step = 0.02
-        waited = 0.0
-        while waited < timeout:
-            if self.status[0] == ONLINE:
-                return True
-            deadline.wait(step)
-            waited += step
-        return self.status[0] == ONLINE
-
     # -- I/O --------------------------------------------------------------------------------------
+
+    def _count(self, key: str) -> None:
+        with self._stats_lock:
+            self.stats[key] += 1
 
     def _wait(self, future: Any, what: str) -> Any:
         """The value of a qi future within the timeout, or a DriverError naming ``what``."""
@@ -194,7 +214,9 @@ class PepperLeds(Driver):
                 f"(listGroups: {', '.join(sorted(groups))})"
             )
         link = _Link(session, leds, groups)
-        session.disconnected.connect(lambda reason, link=link: self._on_disconnected(link, str(reason)))
+        link.signal_link = session.disconnected.connect(
+            link.hand(lambda reason, link=link: self._on_disconnected(link, str(reason)))
+        )
         if not session.isConnected():  # went away between connect and the signal hook
             self._on_disconnected(link, "disconnected while connecting")
         return link
@@ -202,13 +224,13 @@ class PepperLeds(Driver):
     def _issue(self, link: _Link, calls: list[LedCall]) -> None:
         """Send ``calls`` asynchronously; a failure is logged and counted, never raised."""
         for call in calls:
-            self.stats["calls"] += 1
+            self._count("calls")
             try:
                 future = getattr(link.leds, call.method)(*call.args, _async=True)
             except Exception as exc:
                 self._on_call_error(link, call, str(exc))
                 continue
-            future.addCallback(lambda f, call=call: self._on_done(link, call, f))
+            future.addCallback(link.hand(lambda f, call=call: self._on_done(link, call, f)))
 
     def _on_done(self, link: _Link, call: LedCall, future: Any) -> None:
         if future.hasError():
@@ -218,7 +240,7 @@ class PepperLeds(Driver):
         if self._closed.is_set() or not link.alive:
             log.debug("ALLeds.%s%r ended with the session: %s", call.method, call.args, reason)
             return
-        self.stats["call_errors"] += 1
+        self._count("call_errors")
         log.warning("ALLeds.%s%r failed: %s", call.method, call.args, reason)
         connected = False
         try:
@@ -240,7 +262,7 @@ class PepperLeds(Driver):
             self._planner.forget()
             if not self._closed.is_set():
                 self._status = (FAULT, f"lost {self.url}: {reason}; reconnecting")
-        self.stats["disconnects"] += 1
+        self._count("disconnects")
         log.warning("lost NAOqi at %s: %s", self.url, reason)
         self._lost.set()
 
@@ -266,7 +288,7 @@ class PepperLeds(Driver):
             try:
                 link = self._connect()
             except FerhalError as exc:
-                self.stats["connect_failures"] += 1
+                self._count("connect_failures")
                 with self._state_lock:
                     if not self._closed.is_set():
                         self._status = (FAULT, f"{exc}; retrying in {delay:.1f} s")
@@ -283,7 +305,7 @@ class PepperLeds(Driver):
                     self._planner.forget()
                     calls = self._planner.plan_colour(self._desired) if self._desired is not None else []
                     self._status = (ONLINE, f"reconnected to {self.url}")
-                self.stats["reconnects"] += 1
+                self._count("reconnects")
                 log.info("reconnected to %s; restoring colour", self.url)
                 self._issue(link, calls)
             return

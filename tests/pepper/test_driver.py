@@ -109,8 +109,8 @@ def test_robot_going_away_and_back_is_survived(mock: NaoqiLedsMock, open_pepper)
     assert d.stats["reconnects"] == 1
     base = mock.call_count
     d.show("sad")  # and it keeps working
-    assert wait_until(lambda: mock.colour("FaceLeds") == 0x0000FF)
-    assert mock.call_count == base + 2
+    assert wait_until(lambda: mock.colour("FaceLeds") == mock.colour("ChestLeds") == 0x0000FF)
+    assert mock.wait_for_calls(base + 2, timeout=10) and mock.call_count == base + 2
 
 
 def test_restart_restores_the_colour_it_shows(mock: NaoqiLedsMock, open_pepper) -> None:
@@ -181,6 +181,10 @@ def test_bad_palette_and_options_fail_the_open(mock: NaoqiLedsMock, tmp_path) ->
         ferhal.open_driver("pepper", url=mock.url, intensity=2)
     with pytest.raises(ConfigError, match="colour"):
         ferhal.open_driver("pepper", url=mock.url, colour="red")
+    with pytest.raises(ConfigError, match="backoff"):
+        ferhal.open_driver("pepper", url=mock.url, backoff=(1.0, 0.5))
+    with pytest.raises(ConfigError, match="timeout"):
+        ferhal.open_driver("pepper", url=mock.url, timeout=0)
 
 
 def test_context_manager_and_closed_driver(mock: NaoqiLedsMock) -> None:
