@@ -16,6 +16,7 @@ import os
 import signal
 import socket
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -320,12 +321,69 @@ def main(argv: list[str]) -> int:
             return 1
 
 
+class NodeProcess:
+    """One node of the demo as its own ``ferhal run`` process, restarted if it dies."""
+
+    def __init__(self, template: str, node: str, sets: dict[str, str], verbose: bool, logdir: Path) -> None:
+        self.node = node
+        self.cmd = [sys.executable, "-P", "-m", "ferhal.cli", "run", template, "--node", node,
+                    *(["-v"] if verbose else ["-q"])]
+        for k, v in sets.items():
+            self.cmd += ["--set", f"{k}={v}"]
+        self.log = logdir / f"{node}.log"
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.restarts = 0
+
+    def start(self) -> None:
+        from ferhal.topology.runner import _die_with_parent
+
+        with open(self.log, "ab") as fh:
+            self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+                                         preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+
+    def poll(self) -> None:
+        """Restart the node if it exited (a node killed and started again rejoins)."""
+        if self.proc is not None and self.proc.poll() is not None:
+            log.warning("node %s exited with %s; restarting it (log: %s)", self.node, self.proc.returncode, self.log)
+            self.restarts += 1
+            self.start()
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+
+    def last_lines(self, n: int = 5) -> str:
+        try:
+            return "\n".join(self.log.read_text(errors="replace").splitlines()[-n:])
+        except OSError:
+            return ""
+
+
+def _wait_for_port(port: int, node: NodeProcess, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            pass
+        if node.proc is not None and node.proc.poll() is not None:
+            raise FerhalError(f"node {node.node} exited with {node.proc.returncode}:\n{node.last_lines()}")
+        if time.monotonic() > deadline:
+            raise FerhalError(f"the broker of node {node.node} did not answer within {timeout:g} s")
+        time.sleep(0.05)
+
+
 def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event) -> int:
     import ferhal
     from ferhal.firmware_mocks.icub_face import IcubFaceMock
     from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
     from ferhal.topology.model import parse_topology
-    from ferhal.topology.runner import NodeRunner
 
     say = (lambda *a: None) if args.quiet else print
     if args.source is None:
@@ -346,31 +404,32 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
     pepper_mock = NaoqiLedsMock(port=free_port(), png_dir=out)
     pepper_mock.start()
     broker_port = free_port()
-    text = (files("ferhal") / "data" / "demo.toml").read_text(encoding="utf-8")
-    topo = parse_topology(text, "demo.toml", {
+    template = work / "demo.toml"
+    template.write_bytes((files("ferhal") / "data" / "demo.toml").read_bytes())
+    sets = {
         "broker_port": str(broker_port), "source": source, "fps": f"{args.fps:g}", "tty": str(tty),
         "pepper_url": pepper_mock.url, "cam_width": str(args.cam_w), "cam_height": str(args.cam_h),
-    })
-    runners: list[NodeRunner] = []
+    }
+    topo = parse_topology(template.read_text(encoding="utf-8"), str(template), sets)  # fail here, not in a child
+    nodes = [NodeProcess(str(template), n, sets, args.verbose, work) for n in NODES]
     bus = None
     started = time.monotonic()
     try:
-        for node in NODES:  # pc-a first: it runs the broker
-            r = NodeRunner(topo, node, quiet=not args.verbose)
-            runners.append(r)
-            r.start()
-            if node == "pc-a":
-                bus = ferhal.connect(topo.broker, node="demo")
-                monitor = Monitor(bus, icub_mock, pepper_mock, out)
-        assert monitor is not None  # made once pc-a (the broker) was up
+        nodes[0].start()  # pc-a runs the broker: wait for it before the others connect
+        _wait_for_port(broker_port, nodes[0], 30)
+        bus = ferhal.connect(topo.broker, node="demo")
+        monitor = Monitor(bus, icub_mock, pepper_mock, out)
+        for n in nodes[1:]:
+            n.start()
         say(f"broker {topo.broker}; iCub face board on {icub_mock.path}; Pepper NAOqi at {pepper_mock.url}")
+        say("nodes: " + ", ".join(f"{n.node} (pid {n.proc.pid})" for n in nodes if n.proc is not None))
         live = sys.stdout.isatty() and not args.no_table and not args.quiet
         shown_lines = 0
         last_line = 0.0
         end = time.monotonic() + args.seconds
         while not stop.is_set() and time.monotonic() < end:
-            for r in runners:
-                r.poll()
+            for n in nodes:
+                n.poll()
             monitor.poll()
             elapsed = time.monotonic() - started
             if live:
@@ -385,14 +444,13 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
                 say(f"{elapsed:5.1f} s  icub: {icub_now:<9} pepper: {pepper_now:<9} "
                     f"model: {monitor.model_msgs} expressions")
             stop.wait(0.1)
-        if monitor is not None:
-            monitor.poll()
+        monitor.poll()
         elapsed = time.monotonic() - started
     finally:
         if bus is not None:
             bus.close()
-        for r in reversed(runners):
-            r.stop()
+        for n in reversed(nodes):
+            n.stop()
         pepper_mock.save_png(out / "pepper.png")
         pepper_mock.stop()
         icub_mock.close()

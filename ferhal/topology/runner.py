@@ -164,7 +164,8 @@ class NodeRunner:
     # -- starting ---------------------------------------------------------------------------
 
     def _spawn(self, child: Child) -> None:
-        cmd = [sys.executable, "-m", "ferhal.topology.launch", ENTRY[child.comp.kind], *child.argv]
+        # -P: never put the working directory on sys.path (a checkout's ferhal/ folder is not the package)
+        cmd = [sys.executable, "-P", "-m", "ferhal.topology.launch", ENTRY[child.comp.kind], *child.argv]
         log.debug("starting %s: %s", child.label, shlex.join(cmd))
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         child.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, env=env, start_new_session=True,
