@@ -49,7 +49,7 @@ def main() -> int:
               f"{lat['p50'] / GOAL_P50:>8.2f}x {lat['p99'] / GOAL_P99:>8.2f}x")
     m = s["model_latency_ms"]
     print(f"{'capture -> FER output on the bus':<34} {m['n']:>4} {m['p50']:>8.1f} {m['p99']:>8.1f}")
-    print(f"shown: icub {len(s['robots']['icub']['shown'])} changes, pepper {len(s['robots']['pepper']['shown'])}")
+    print(f"decisions sent: icub {s['robots']['icub']['decisions']}, pepper {s['robots']['pepper']['decisions']}")
     return 0
 
 
