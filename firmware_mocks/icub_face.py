@@ -117,6 +117,7 @@ class IcubFaceMock:
         self.bytes_received = 0
         self.last_byte_perf = 0.0
         self.generation = 0  # +1 each time the pty is (re)created
+        self.line_resets = 0  # +1 each time the line is set back to fresh after a host closed it
         self._parser = CommandParser()
         self._master = -1
         self._fresh: list | None = None
@@ -334,6 +335,10 @@ class IcubFaceMock:
             termios.tcsetattr(master, termios.TCSANOW, self._fresh)
         except termios.error as exc:
             log.debug("cannot reset the line settings: %s", exc)
+            return
+        with self._cond:
+            self.line_resets += 1
+            self._cond.notify_all()
 
     def _mark_line(self, master: int) -> None:
         """Set IGNBRK on the line once the host has configured it (it has written to us).

@@ -239,10 +239,13 @@ def test_open_errors(open_icub, tmp_path: Path) -> None:
 
 def test_a_restarted_driver_opens_the_same_running_board(mock: IcubFaceMock) -> None:
     for expression in ("happy", "sad", "happy"):
+        resets = mock.line_resets
         with IcubFaceDriver(mock.path, backoff=None) as drv:
             drv.show(expression)
             assert drv.status[0] == ONLINE
             assert mock.wait_for(lambda m, e=expression: m.state.mouth == (0x0B if e == "happy" else 0x38))
+        # like a board after its host closed the port: the line is fresh again before the next open
+        assert mock.wait_for(lambda m, n=resets: m.line_resets > n)
 
 
 def test_closed_driver_rejects_show_and_is_offline(mock: IcubFaceMock) -> None:
