@@ -168,6 +168,7 @@ class Bus:
             raise ConfigError(f"ca_file {ca_file!r} given for {url}: a CA file needs an mqtts:// URL")
         self._client.reconnect_delay_set(min_delay=reconnect_min, max_delay=reconnect_max)  # type: ignore[arg-type]
         self._client.on_pre_connect = self._on_pre_connect
+        self._client.on_socket_open = _no_delay
         self._client.on_connect = self._on_connect
         self._client.on_connect_fail = self._on_connect_fail
         self._client.on_disconnect = self._on_disconnect
@@ -569,6 +570,15 @@ class Bus:
     def __repr__(self) -> str:
         state = "closed" if self._closed else "connected" if self.connected else "reconnecting"
         return f"<Bus {self.url} node={self.node!r} {state}>"
+
+
+def _no_delay(client: mqtt.Client, userdata: Any, sock: Any) -> None:
+    """Turn Nagle off on a new broker socket: paho leaves it on, and a small publish then waits for the
+    peer's delayed ACK (tens of ms on Linux) whenever an earlier one is still unacknowledged."""
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    except (OSError, AttributeError):  # not a TCP socket (a proxy or test double): nothing to tune
+        pass
 
 
 def connect(
