@@ -1,8 +1,12 @@
-"""Benchmark ferhal-broker against mosquitto in the same run: throughput and latency under a frame stream.
+"""Benchmark ferhal-broker against mosquitto and wrapyfi 0.5.0's ZeroMQ pub/sub in the same run.
 
-Run: python bench/broker.py [--messages N] [--publishers P] [--quick]
-Both brokers are started here on free loopback ports. Clients are bare paho-mqtt (MQTTv311), every
-publisher and subscriber in its own process so the load generator is not one Python thread.
+Run: python bench/broker.py [--messages N] [--publishers P] [--seconds S] [--rounds R] [--quick] [--no-wrapyfi]
+(wrapyfi and pyzmq from the `bench` extra). Both brokers and wrapyfi's XPUB/XSUB proxy are started here on free
+loopback ports. Throughput: 64-byte payloads, QoS 0 and 1 (wrapyfi: QoS 0 only), fan-out 1 and 10, every
+publisher and subscriber in its own process so the load generator is not one Python thread. Latency: protocol v1
+expression messages at 200 Hz (send stamp in the message, receive time minus stamp) through bare paho and through
+ferhal.bus, while 30 fps of 320x240 JPEG frame messages flow through the same broker; wrapyfi carries the same
+content as its JSON NativeObject (bench/wrapyfi_peer.py); a bare TCP socket between the same processes is the floor.
 """
 
 from __future__ import annotations
@@ -62,6 +66,7 @@ def start_broker(name: str, tmp: Path) -> tuple[subprocess.Popen[bytes], int]:
         conf.write_text(
             f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
             f"max_inflight_messages {INFLIGHT}\nmax_queued_messages {QUEUED}\n"
+            "set_tcp_nodelay true\n"  # as ferhal-broker always does; mosquitto's default leaves Nagle on
         )
         cmd = [shutil.which("mosquitto") or "/usr/sbin/mosquitto", "-c", str(conf)]
     else:
@@ -75,10 +80,13 @@ def start_broker(name: str, tmp: Path) -> tuple[subprocess.Popen[bytes], int]:
     return proc, port
 
 
-def client(cid: str) -> mqtt.Client:
+def client(cid: str, nodelay: bool = False) -> mqtt.Client:
+    """A bare paho client; ``nodelay`` turns Nagle off on its socket (paho leaves it on, as ferhal.bus did not)."""
     c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=cid, protocol=mqtt.MQTTv311)
     c.max_inflight_messages_set(100)
     c.max_queued_messages_set(0)
+    if nodelay:
+        c.on_socket_open = lambda _c, _u, sock: sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     return c
 
 
@@ -206,7 +214,7 @@ def expression(seq: int) -> ExpressionMessage:
 
 def frame_stream(port: int, seconds: float, jpeg: bytes, ready, start) -> None:  # noqa: ANN001
     """30 fps of protocol v1 frame messages carrying the JPEG, through bare paho."""
-    c = client(f"frames-{os.getpid()}")
+    c = client(f"frames-{os.getpid()}", nodelay=True)
     c.connect("127.0.0.1", port, keepalive=60)
     c.loop_start()
     ready.wait()
@@ -225,7 +233,7 @@ def frame_stream(port: int, seconds: float, jpeg: bytes, ready, start) -> None: 
 
 
 def frame_sink(port: int, seconds: float, _jpeg: bytes, ready, start) -> None:  # noqa: ANN001
-    c = client(f"fsink-{os.getpid()}")
+    c = client(f"fsink-{os.getpid()}", nodelay=True)
     c.connect("127.0.0.1", port, keepalive=60)
     c.subscribe(FRAME_TOPIC, 0)
     c.loop_start()
@@ -236,10 +244,27 @@ def frame_sink(port: int, seconds: float, _jpeg: bytes, ready, start) -> None:  
     c.disconnect()
 
 
+def wire_times(pc: mqtt.Client, method: str) -> list[int]:
+    """Record when paho's network thread really writes to (``_sock_send``) or first reads from (``_sock_recv``) its
+    socket, so the paho hand-offs can be told apart from the broker hop (bench only: wraps a private method)."""
+    times: list[int] = []
+    inner = getattr(pc, method)
+
+    def wrapped(arg):  # noqa: ANN001, ANN202
+        out = inner(arg)
+        times.append(time.perf_counter_ns())
+        return out
+
+    setattr(pc, method, wrapped)
+    return times
+
+
 def pinger(port: int, kind: str, seconds: float, ready, start, results) -> None:  # noqa: ANN001
-    """Expression messages at 200 Hz through ``kind`` (paho, bus or a bare TCP socket); times each publish call."""
-    if kind == "paho":
-        c = client(f"ping-{os.getpid()}")
+    """Expression messages at 200 Hz through ``kind`` (paho, bus or a bare TCP socket); times each publish call
+    and, for paho and bus, the hand-off from the publish call to the network thread's socket write."""
+    pc = None
+    if kind in ("paho", "nagle"):
+        pc = c = client(f"ping-{os.getpid()}", nodelay=kind == "paho")
         c.connect("127.0.0.1", port, keepalive=60)
         c.loop_start()
 
@@ -247,6 +272,7 @@ def pinger(port: int, kind: str, seconds: float, ready, start, results) -> None:
             c.publish(EXPR_TOPIC, encode(m), 0)
     elif kind == "bus":
         bus = ferhal.connect(f"mqtt://127.0.0.1:{port}")
+        pc = bus._client
 
         def send(m: ExpressionMessage) -> None:
             bus.publish(EXPR_TOPIC, m)
@@ -257,9 +283,12 @@ def pinger(port: int, kind: str, seconds: float, ready, start, results) -> None:
         def send(m: ExpressionMessage) -> None:
             wire = encode(m)
             s.sendall(bytes([len(wire)]) + wire)
+    writes = wire_times(pc, "_sock_send") if pc is not None else []
     calls: list[float] = []
+    starts: list[int] = []
     ready.wait()
     start.wait()
+    writes.clear()
     t_end = time.monotonic() + seconds
     seq = 0
     while time.monotonic() < t_end:
@@ -267,43 +296,71 @@ def pinger(port: int, kind: str, seconds: float, ready, start, results) -> None:
         t0 = time.perf_counter_ns()
         send(m)
         calls.append((time.perf_counter_ns() - t0) / 1000)
+        starts.append(t0)
         seq += 1
         time.sleep(1 / PING_HZ)
     time.sleep(0.5)
-    if kind == "paho":
+    if kind == "bus":
+        bus.close()
+    elif kind == "tcp":
+        s.close()
+    else:
         c.loop_stop()
         c.disconnect()
-    elif kind == "bus":
-        bus.close()
-    else:
-        s.close()
-    results.put(("pinger", calls, []))
+    handoff: list[float] = []  # publish call start -> the first socket write at or after it
+    i = 0
+    for t0 in starts:
+        while i < len(writes) and writes[i] < t0:
+            i += 1
+        if i < len(writes):
+            handoff.append((writes[i] - t0) / 1000)
+    results.put({"publish_us": calls, "tx_handoff_us": handoff})
 
 
 def receiver(port: int, kind: str, seconds: float, ready, start, results, listening=None) -> None:  # noqa: ANN001
-    """Receive the expressions; latency = receive time - the message's send stamp (µs), after decoding it."""
+    """Receive the expressions; latency = receive time - the message's send stamp (µs), after decoding it.
+
+    For paho and bus it also records the hand-off from the network thread's first socket read of a message
+    to the callback that gets it (packet parsing, dispatch and, for bus, decoding)."""
     lat: list[float] = []
     decode_us: list[float] = []
-    if kind == "paho":
+    rx: list[float] = []
+    reads: list[int] = []
+
+    def handed(t_ns: int) -> None:
+        if reads:
+            rx.append((t_ns - reads[0]) / 1000)
+        reads.clear()
+
+    if kind in ("paho", "nagle"):
 
         def on_message(_c, _u, m) -> None:  # noqa: ANN001
             t = now_us()
             t0 = time.perf_counter_ns()
+            handed(t0)
             msg = decode(m.payload)
             decode_us.append((time.perf_counter_ns() - t0) / 1000)
             lat.append(t - msg.stamp)
 
-        c = client(f"lat-{os.getpid()}")
+        c = client(f"lat-{os.getpid()}", nodelay=kind == "paho")
         c.on_message = on_message
         c.connect("127.0.0.1", port, keepalive=60)
         c.subscribe(EXPR_TOPIC, 0)
+        reads = wire_times(c, "_sock_recv")
         c.loop_start()
         time.sleep(0.3)  # SUBACK settles (bench only)
     elif kind == "bus":
+
+        def on_expression(_t: str, msg: ExpressionMessage) -> None:
+            lat.append(now_us() - msg.stamp)
+            handed(time.perf_counter_ns())
+
         bus = ferhal.connect(f"mqtt://127.0.0.1:{port}")
-        bus.subscribe(EXPR_TOPIC, lambda _t, msg: lat.append(now_us() - msg.stamp))  # waits for SUBACK
+        reads = wire_times(bus._client, "_sock_recv")
+        bus.subscribe(EXPR_TOPIC, on_expression)  # waits for SUBACK
     ready.wait()
     start.wait()
+    reads.clear()
     end = time.monotonic() + seconds + 1
     if kind == "tcp":
         conn, _ = listening.accept()
@@ -325,12 +382,12 @@ def receiver(port: int, kind: str, seconds: float, ready, start, results, listen
         conn.close()
     else:
         time.sleep(max(0.0, end - time.monotonic()))
-        if kind == "paho":
+        if kind == "bus":
+            bus.close()
+        else:
             c.loop_stop()
             c.disconnect()
-        else:
-            bus.close()
-    results.put(("receiver", lat, decode_us))
+    results.put({"latency_us": lat, "decode_us": decode_us, "rx_handoff_us": rx})
 
 
 def latency_mqtt(port: int, kind: str, seconds: float, jpeg: bytes) -> dict[str, list[float]]:
@@ -357,11 +414,7 @@ def latency_mqtt(port: int, kind: str, seconds: float, jpeg: bytes) -> dict[str,
     start.wait(30)
     out: dict[str, list[float]] = {}
     for _ in range(2):
-        who, a, b = results.get(timeout=seconds + 60)
-        if who == "pinger":
-            out["publish_us"] = a
-        else:
-            out["latency_us"], out["decode_us"] = a, b
+        out.update(results.get(timeout=seconds + 60))
     for p in procs:
         p.join(30)
     if listening is not None:
@@ -447,7 +500,7 @@ class Wrapyfi:
         s = ["--seconds", str(seconds)]
         frames = ["--topic", "/bench/frames", "--jpeg", str(self.jpeg)]
         out = self.run([("frames", s + frames), ("sink", s + frames), ("receiver", s), ("pinger", s)], seconds + 60)
-        return {"latency_us": out[2]["latency_us"], "publish_us": out[3]["publish_us"], "decode_us": []}
+        return {"latency_us": out[2]["latency_us"], "publish_us": out[3]["publish_us"]}
 
     def close(self) -> None:
         assert self.proxy.stdin is not None
@@ -486,7 +539,7 @@ def main() -> int:
     peers = ["ferhal", "mosquitto"] + (["wrapyfi"] if have_wrapyfi else [])
     cases = [(q, f) for q in (0, 1) for f in (1, 10)]
     lat_cases = [("ferhal", "paho"), ("mosquitto", "paho"), ("ferhal", "bus"), ("mosquitto", "bus"),
-                 ("ferhal", "tcp")] + ([("wrapyfi", "wrapyfi")] if have_wrapyfi else [])
+                 ("ferhal", "tcp"), ("ferhal", "nagle")] + ([("wrapyfi", "wrapyfi")] if have_wrapyfi else [])
     tput: dict[tuple[str, str], list[tuple[float, float, float]]] = {}
     lat: dict[tuple[str, str], list[dict[str, list[float]]]] = {}
     with tempfile.TemporaryDirectory() as td:
@@ -541,7 +594,7 @@ def main() -> int:
         return statistics.median(r[i] for r in runs) if runs else None
 
     def lmed(name: str, kind: str, key: str, q: float) -> float | None:
-        runs = [pct(r[key], q) for r in lat.get((name, kind), []) if r[key]]
+        runs = [pct(r[key], q) for r in lat.get((name, kind), []) if r.get(key)]
         return statistics.median(runs) if runs else None
 
     def fmt(v: float | None, spec: str) -> str:
@@ -563,21 +616,31 @@ def main() -> int:
             print(f"| {what}, QoS {qos}, fan-out {fanout}{note} | {fmt(f, spec)} | {fmt(m, spec)} | {fmt(w, spec)} "
                   f"| {ratio(f, m)} | {ratio(f, w)} |")
     w50, w99 = lmed("wrapyfi", "wrapyfi", "latency_us", .5), lmed("wrapyfi", "wrapyfi", "latency_us", .99)
-    for kind, label in (("paho", "bare paho"), ("bus", "ferhal.bus")):
+    for kind, label in (("paho", "bare paho"), ("bus", "ferhal.bus")):  # paho with TCP_NODELAY, like ferhal.bus
         for q, qn, w in ((.5, "p50", w50), (.99, "p99", w99)):
             f, m = lmed("ferhal", kind, "latency_us", q), lmed("mosquitto", kind, "latency_us", q)
             f, m, w_ = (None if v is None else v / 1e3 for v in (f, m, w))
             print(f"| expression latency {qn} (ms), {label} | {fmt(f, '.3f')} | {fmt(m, '.3f')} | {fmt(w_, '.3f')} "
                   f"| {ratio(f, m)} | {ratio(f, w_)} |")
-    print("\nwhere the time goes (µs, medians of per-run p50 / p99):")
-    print("| path | publish call p50 | publish call p99 | latency p50 | latency p99 | receiver decode p50 |")
-    print("|---|---|---|---|---|---|")
+    print("\nwhere the time goes (µs, p50 unless marked; medians over rounds). tx = publish call start -> the network"
+          " thread's socket write; rx = first socket read of the message -> its callback; wire = latency - tx - rx"
+          " (kernel, broker, wake-ups)")
+    cols = (("publish_us", .5), ("publish_us", .99), ("tx_handoff_us", .5), ("tx_handoff_us", .99),
+            ("rx_handoff_us", .5), ("rx_handoff_us", .99), ("latency_us", .5), ("latency_us", .99))
+    print("| path | publish call | publish call p99 | tx | tx p99 | rx | rx p99 | latency | latency p99 | wire "
+          "| receiver decode |\n|---|---|---|---|---|---|---|---|---|---|---|")
     for name, kind in lat_cases:
-        label = {"tcp": "bare TCP socket, no broker (floor)", "wrapyfi": "wrapyfi ZeroMQ via its proxy"}.get(
-            kind, f"{'ferhal-broker' if name == 'ferhal' else name}, {'bare paho' if kind == 'paho' else kind}")
-        cells = [fmt(lmed(name, kind, key, q), spec) for key, q, spec in (
-            ("publish_us", .5, ".0f"), ("publish_us", .99, ".0f"), ("latency_us", .5, ".0f"),
-            ("latency_us", .99, ".0f"), ("decode_us", .5, ".1f"))]
+        label = {
+            "tcp": "bare TCP socket, no broker (floor)",
+            "wrapyfi": "wrapyfi ZeroMQ via its proxy",
+            "nagle": "ferhal-broker, bare paho with Nagle on (paho's default)",
+            "paho": f"{'ferhal-broker' if name == 'ferhal' else name}, bare paho (TCP_NODELAY)",
+            "bus": f"{'ferhal-broker' if name == 'ferhal' else name}, ferhal.bus",
+        }[kind]
+        v = [lmed(name, kind, key, q) for key, q in cols]
+        tx, rx, total = v[2], v[4], v[6]
+        wire = total - tx - rx if None not in (tx, rx, total) else None
+        cells = [fmt(x, ".0f") for x in v] + [fmt(wire, ".0f"), fmt(lmed(name, kind, "decode_us", .5), ".1f")]
         print(f"| {label} | " + " | ".join(cells) + " |")
     print(f"\nwhole run {time.monotonic() - t_start:.0f} s")
     return 0
