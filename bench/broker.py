@@ -500,6 +500,8 @@ class Wrapyfi:
         s = ["--seconds", str(seconds)]
         frames = ["--topic", "/bench/frames", "--jpeg", str(self.jpeg)]
         out = self.run([("frames", s + frames), ("sink", s + frames), ("receiver", s), ("pinger", s)], seconds + 60)
+        if out[1]["received"] < 0.9 * out[0]["sent"]:
+            print(f"wrapyfi: only {out[1]['received']} of {out[0]['sent']} frames arrived", file=sys.stderr)
         return {"latency_us": out[2]["latency_us"], "publish_us": out[3]["publish_us"]}
 
     def close(self) -> None:
