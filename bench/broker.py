@@ -25,6 +25,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -86,8 +87,12 @@ def client(cid: str, nodelay: bool = False) -> mqtt.Client:
     c.max_inflight_messages_set(100)
     c.max_queued_messages_set(0)
     if nodelay:
-        c.on_socket_open = lambda _c, _u, sock: sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        c.on_socket_open = _no_delay
     return c
+
+
+def _no_delay(_c: mqtt.Client, _u: object, sock: Any) -> None:
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 def cpu_seconds(pid: int) -> float:
@@ -427,6 +432,11 @@ def latency_mqtt(port: int, kind: str, seconds: float, jpeg: bytes) -> dict[str,
 PEER = Path(__file__).with_name("wrapyfi_peer.py")
 
 
+def role(p: subprocess.Popen[str]) -> str:
+    """The wrapyfi role a peer process runs (its command line is [python, PEER, role, ...])."""
+    return str(p.args[2])  # type: ignore[index]
+
+
 class Wrapyfi:
     """wrapyfi's ZeroMQ pub/sub: one proxy process (XPUB/XSUB) for the run, and role processes per case."""
 
@@ -447,16 +457,16 @@ class Wrapyfi:
         assert p.stdout is not None
         r, _, _ = select.select([p.stdout], [], [], timeout)
         if not r:
-            raise RuntimeError(f"wrapyfi role {p.args[2]} said nothing for {timeout} s")
+            raise RuntimeError(f"wrapyfi role {role(p)} said nothing for {timeout} s")
         line = p.stdout.readline()
         if not line:
-            raise RuntimeError(f"wrapyfi role {p.args[2]} exited with {p.wait(5)}")
+            raise RuntimeError(f"wrapyfi role {role(p)} exited with {p.wait(5)}")
         return line.strip()
 
     def _ready(self, procs: list[subprocess.Popen[str]], timeout: float) -> None:
         for p in procs:
             if (line := self._line(p, timeout)) != "ready":
-                raise RuntimeError(f"wrapyfi role {p.args[2]}: {line}")
+                raise RuntimeError(f"wrapyfi role {role(p)}: {line}")
 
     def run(self, roles: list[tuple[str, list[str]]], timeout: float) -> list[dict]:
         procs = [self._spawn(role, extra) for role, extra in roles]
@@ -641,7 +651,7 @@ def main() -> int:
         }[kind]
         v = [lmed(name, kind, key, q) for key, q in cols]
         tx, rx, total = v[2], v[4], v[6]
-        wire = total - tx - rx if None not in (tx, rx, total) else None
+        wire = total - tx - rx if total is not None and tx is not None and rx is not None else None
         cells = [fmt(x, ".0f") for x in v] + [fmt(wire, ".0f"), fmt(lmed(name, kind, "decode_us", .5), ".1f")]
         print(f"| {label} | " + " | ".join(cells) + " |")
     print(f"\nwhole run {time.monotonic() - t_start:.0f} s")
