@@ -365,13 +365,10 @@ class NodeProcess:
 
 
 def _wait_for_port(port: int, node: NodeProcess, timeout: float) -> None:
+    from ferhal.topology.runner import accepts
+
     deadline = time.monotonic() + timeout
-    while True:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-                return
-        except OSError:
-            pass
+    while not accepts("127.0.0.1", port):
         if node.proc is not None and node.proc.poll() is not None:
             raise FerhalError(f"node {node.node} exited with {node.proc.returncode}:\n{node.last_lines()}")
         if time.monotonic() > deadline:

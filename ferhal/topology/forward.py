@@ -22,52 +22,38 @@ from ferhal.protocol import Encoding, FrameMessage, ProtocolError
 
 log = logging.getLogger(__name__)
 
-_CV_CODES = {Encoding.JPEG: ".jpg", Encoding.PNG: ".png"}
-
-
-def frame_to_bgr(msg: FrameMessage) -> np.ndarray:
-    """A frame's pixels as a BGR (or grey, for mono8) array; ProtocolError when they do not decode."""
-    if msg.encoding in _CV_CODES:
-        img = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
-        if img is None:
-            raise ProtocolError(f"frame {msg.seq} from {msg.source}: {msg.encoding.name.lower()} data does not decode")
-        return img
-    shape = (msg.height, msg.width, msg.encoding.channels)
-    arr = np.frombuffer(msg.data, np.uint8).reshape(shape)
-    if msg.encoding is Encoding.RGB8:
-        return arr[:, :, ::-1]
-    if msg.encoding is Encoding.MONO8:
-        return arr[:, :, 0]
-    return arr
+#: what a forward can re-encode frames as (the camera's encoders)
+REENCODINGS = (Encoding.JPEG, Encoding.PNG, Encoding.BGR8)
 
 
 def transform_frame(
     msg: FrameMessage, size: tuple[int, int] | None, encoding: Encoding | None, quality: int = 85
 ) -> FrameMessage:
-    """Resize and/or re-encode a frame, keeping its source, seq and capture stamp."""
+    """Resize and/or re-encode a frame, keeping its source, seq and capture stamp.
+
+    Decoding is the FER runner's (``ferhal.fer.images``), encoding the camera's
+    (``ferhal.fer.cam.make_frame``); rgb8 and mono8 frames that must change come out as bgr8
+    unless another encoding is asked for.
+    """
     target = encoding if encoding is not None else msg.encoding
     if (size is None or size == (msg.width, msg.height)) and target is msg.encoding:
         return msg
-    img = frame_to_bgr(msg)
-    if size is not None and size != (img.shape[1], img.shape[0]):
-        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-    if target is Encoding.MONO8 and img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    elif target is not Encoding.MONO8 and img.ndim == 2:
-        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-    h, w = img.shape[:2]
-    if target in _CV_CODES:
-        params = [cv2.IMWRITE_JPEG_QUALITY, quality] if target is Encoding.JPEG else []
-        ok, buf = cv2.imencode(_CV_CODES[target], img, params)
-        if not ok:
-            raise ProtocolError(f"frame {msg.seq}: cannot encode as {target.name.lower()}")
-        data = buf.tobytes()
-    elif target is Encoding.RGB8:
-        data = np.ascontiguousarray(img[:, :, ::-1]).tobytes()
-    else:
-        data = np.ascontiguousarray(img).tobytes()
-    return FrameMessage(source=msg.source, seq=msg.seq, stamp=msg.stamp, width=w, height=h,
-                        encoding=target, data=data)
+    from ferhal.fer.cam import make_frame
+    from ferhal.fer.images import from_frame
+
+    if target not in REENCODINGS:
+        if encoding is not None:
+            names = ", ".join(e.name.lower() for e in REENCODINGS)
+            raise ProtocolError(f"a forward re-encodes frames as {names}, not {target.name.lower()}")
+        target = Encoding.BGR8
+    image = from_frame(msg)
+    px = image.pixels
+    if image.order == "rgb":
+        px = np.ascontiguousarray(px[:, :, ::-1])
+    elif image.order == "grey":
+        px = cv2.cvtColor(px, cv2.COLOR_GRAY2BGR)
+    return make_frame(px, encoding=target, source=msg.source, seq=msg.seq, stamp=msg.stamp, size=size,
+                      quality=quality)
 
 
 class RateLimit:

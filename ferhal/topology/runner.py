@@ -102,7 +102,8 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
         pass
 
 
-def _accepts(host: str, port: int) -> bool:
+def accepts(host: str, port: int) -> bool:
+    """True if something accepts TCP connections on host:port now."""
     try:
         with socket.create_connection((host, port), timeout=0.5):
             return True
@@ -178,7 +179,7 @@ class NodeRunner:
         if child.comp.kind == "broker" or (child.comp.kind == "mock" and o["device"] == "pepper" and o["port"]):
             host = o.get("host") or "127.0.0.1"
             host = "127.0.0.1" if host in ("0.0.0.0", "") else host
-            ready = lambda: _accepts(host, int(o["port"]))  # noqa: E731
+            ready = lambda: accepts(host, int(o["port"]))  # noqa: E731
         elif child.comp.kind == "mock" and o["device"] == "icub-face":
             link = Path(o["link"] or f"/tmp/ferhal-{self.node.name}-icub-face")
             ready = link.exists

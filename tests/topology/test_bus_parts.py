@@ -115,3 +115,20 @@ def test_manager_smooths_and_mirrors(broker, closing, wait_for) -> None:
         stop.set()
         for t in threads:
             t.join(timeout=5)
+
+
+def test_transform_frame_raw_inputs_and_refused_targets() -> None:
+    import pytest
+    from ferhal.protocol import ProtocolError
+
+    rgb = FrameMessage(width=4, height=2, encoding=Encoding.RGB8, data=bytes([255, 0, 0] * 8), source="cam", stamp=1)
+    out = transform_frame(rgb, (2, 1), None)
+    assert (out.encoding, out.width, out.height) == (Encoding.BGR8, 2, 1)
+    assert out.data[:3] == bytes([0, 0, 255])  # red, now in BGR order
+    mono = FrameMessage(width=2, height=2, encoding=Encoding.MONO8, data=bytes([9, 9, 9, 9]), source="cam", stamp=1)
+    assert transform_frame(mono, None, Encoding.PNG).data[:4] == b"\x89PNG"
+    with pytest.raises(ProtocolError, match="re-encodes frames as jpeg, png, bgr8"):
+        transform_frame(mono, (1, 1), Encoding.MONO8)
+    bad = FrameMessage(width=2, height=2, encoding=Encoding.JPEG, data=b"not a jpeg", source="cam", stamp=1)
+    with pytest.raises(ProtocolError, match="do not decode as jpeg"):
+        transform_frame(bad, (1, 1), None)
