@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ferhal import ConfigError, FerhalError
+from ferhal.bus.cli import add_common_arguments, setup_logging
 from ferhal.protocol import Encoding, FrameMessage, State, next_seq, now_us
 
 log = logging.getLogger("ferhal.cam")
@@ -161,7 +162,6 @@ def build_parser() -> argparse.ArgumentParser:
         default="0",
         help="webcam index, video file, rtsp:// URL, image file or folder of images (default 0)",
     )
-    p.add_argument("--broker", default="mqtt://127.0.0.1:1883", help="bus URL (default %(default)s)")
     p.add_argument(
         "--camera", default="cam0", help="camera name: topic ferhal/frames/<camera> and source field"
     )
@@ -175,8 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="start files and folders again at the end")
     p.add_argument("--count", type=int, default=0, help="stop after this many frames (0 = no limit)")
     p.add_argument("--node", default=None, help="node name for ferhal/status/<node> (default cam-<camera>)")
-    p.add_argument("-v", "--verbose", action="store_true")
-    p.add_argument("-q", "--quiet", action="store_true")
+    add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
     return p
 
 
@@ -185,10 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     import ferhal
 
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    setup_logging(args)
     topic = args.topic or f"ferhal/frames/{args.camera}"
     stop = threading.Event()
     try:

@@ -16,6 +16,7 @@ from collections import Counter, deque
 from typing import Any
 
 from ferhal import FerhalError
+from ferhal.bus.cli import add_common_arguments, setup_logging
 from ferhal.protocol import Expression, ExpressionMessage, State, next_seq, now_us
 
 from .recognizer import FaceResult, Recognizer
@@ -126,7 +127,6 @@ class FerNode:
 def build_parser() -> argparse.ArgumentParser:
     """The ferhal-fer argument parser."""
     p = argparse.ArgumentParser(prog="ferhal-fer", description=__doc__.splitlines()[0])
-    p.add_argument("--broker", default="mqtt://127.0.0.1:1883", help="bus URL (default %(default)s)")
     p.add_argument(
         "--model", default="default", help="ONNX model file, or 'default' (the shipped mini-Xception)"
     )
@@ -154,8 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)",
     )
     p.add_argument("--status-interval", type=float, default=2.0, help="seconds between status updates")
-    p.add_argument("-v", "--verbose", action="store_true")
-    p.add_argument("-q", "--quiet", action="store_true")
+    add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
     return p
 
 
@@ -168,10 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     from .detect import DetectorConfig
 
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    setup_logging(args)
     source = args.source or args.output.rstrip("/").rsplit("/", 1)[-1]
     try:
         cv2.setNumThreads(args.threads)
