@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from importlib.resources import files
 
 import cbor2
@@ -72,7 +73,7 @@ def test_invalid_vector(vec: dict) -> None:
 
 KEYWORDS = {
     "not-a-map": "map",
-    "truncated": "",
+    "truncated": "truncated|more than the input holds",
     "trailing-bytes": "trailing",
     "indefinite-length": "indefinite",
     "tag": "tag",
@@ -83,7 +84,7 @@ KEYWORDS = {
     "duplicate-key": "duplicate",
     "too-deep": "deeper",
     "bad-raw-size": "key 23",
-    "malformed": "malformed",
+    "malformed": "malformed|unexpected 'break'",
 }
 
 
@@ -91,7 +92,7 @@ KEYWORDS = {
 def test_invalid_vector_error_names_the_rule(vec: dict) -> None:
     with pytest.raises(ProtocolError) as info:
         decode(bytes.fromhex(vec["hex"]))
-    assert KEYWORDS[vec["rule"]] in str(info.value) or vec["rule"] in ("truncated", "malformed")
+    assert re.search(KEYWORDS[vec["rule"]], str(info.value)), (vec["rule"], str(info.value))
 
 
 @pytest.mark.parametrize("vec", STREAMS, ids=[s["name"] for s in STREAMS])
