@@ -81,8 +81,8 @@ def test_undecodable_payloads_are_counted_not_delivered(broker, closing, wait_fo
     for payload in bad:
         pub.publish("bad", payload, qos=1)
     pub.publish("bad", MESSAGES[1], qos=1)
-    for _ in range(len(bad) + 1):
-        assert next(raw_seen) is not None  # all six arrived
+    # all six arrived, unchanged, in order
+    assert [next(raw_seen) for _ in range(len(bad) + 1)] == [("bad", p) for p in [*bad, encode(MESSAGES[1])]]
     assert next(stream) == ("bad", MESSAGES[1])  # the good one, and only it
     assert stream.get(timeout=0.05) is None
     assert sub.stats.undecodable == len(bad) and sub.stats["undecodable"] == len(bad)
