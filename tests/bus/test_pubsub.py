@@ -69,12 +69,14 @@ def test_wildcards(broker, closing, wait_for) -> None:
     assert all(t.encode() == m for t, m in hash_.got)
 
 
-def test_messages_iterator_and_idle_timeout(broker, closing) -> None:
+def test_messages_iterator_and_idle_timeout(broker, closing, wait_for) -> None:
     sub = _connect(broker, closing)
     pub = _connect(broker, closing)
     stream = sub.messages("it/+", timeout=0.5, raw=True)
     for i in range(5):
         pub.publish(f"it/{i % 2}", bytes([i]), qos=1)
+    # all five queued first, so a slow delivery on a busy machine cannot end the iteration early
+    wait_for(lambda: stream.received == 5, what="five messages received")
     got = list(stream)  # ends after 0.5 s without a message
     assert got == [(f"it/{i % 2}", bytes([i])) for i in range(5)]
     stream.close()
