@@ -288,8 +288,9 @@ def test_offline_queue_is_bounded_and_keeps_the_oldest(ferhal_factory, paho_fact
     stats = paho_factory(b.port)
     stats.connect()
     stats.subscribe(("$SYS/broker/messages/dropped", 0))
-    while int(stats.expect(1)[0].payload) < 7:
+    while (dropped := int(stats.expect(1)[0].payload)) < 7:
         pass
+    assert dropped == 7  # the 7 newest of 12, no more
 
 
 def test_client_that_never_reads_is_not_read_either(ferhal_factory, paho_factory) -> None:
