@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import getpass
-import importlib.util
 import os
 import signal
 import socket
@@ -101,21 +100,12 @@ class Broker:
         self.proc = None
 
 
-def _ferhal_broker_available() -> bool:
-    try:
-        return importlib.util.find_spec("ferhal.broker.cli") is not None
-    except ImportError:
-        return False
-
-
 @pytest.fixture(params=["mosquitto", "ferhal"])
 def broker(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Broker]:
-    """A running broker of each kind; "ferhal" is skipped until ferhal.broker.cli is importable."""
+    """A running broker of each kind (ferhal-broker is part of the package: if it cannot start, the test fails)."""
     kind = request.param
     if kind == "mosquitto" and not os.access(MOSQUITTO, os.X_OK):
         pytest.skip(f"{MOSQUITTO} is not installed (Debian package mosquitto)")
-    if kind == "ferhal" and not _ferhal_broker_available():
-        pytest.skip("ferhal-broker is not merged yet: ferhal.broker.cli cannot be imported")
     b = Broker(kind, tmp_path)
     for _attempt in range(3):
         try:

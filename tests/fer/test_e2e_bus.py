@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import queue
 import shutil
@@ -21,12 +20,7 @@ MOSQUITTO = shutil.which("mosquitto") or (
     "/usr/sbin/mosquitto" if os.path.exists("/usr/sbin/mosquitto") else None
 )
 
-pytestmark = [
-    pytest.mark.skipif(
-        importlib.util.find_spec("ferhal.bus") is None, reason="ferhal.bus (the bus client) absent"
-    ),
-    pytest.mark.skipif(MOSQUITTO is None, reason="mosquitto not installed (apt-get install mosquitto)"),
-]
+pytestmark = pytest.mark.skipif(MOSQUITTO is None, reason="mosquitto not installed (apt-get install mosquitto)")
 
 
 def _free_port() -> int:
