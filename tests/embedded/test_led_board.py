@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import selectors
 import signal
 import subprocess
 import sys
@@ -21,10 +22,21 @@ def _start(*args: str) -> tuple[subprocess.Popen[str], str]:
         [sys.executable, "-m", "ferhal.firmware_mocks.cli", "led-board", *args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
+    return proc, _first_line(proc)
+
+
+def _first_line(proc: subprocess.Popen[str], timeout: float = 20.0) -> str:
+    """The process's first stdout line, or fail (and kill it) when none comes within ``timeout`` seconds."""
     assert proc.stdout is not None
-    where = proc.stdout.readline().strip()
-    assert where, proc.stderr.read() if proc.stderr else ""
-    return proc, where
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        ready = sel.select(timeout)
+    line = proc.stdout.readline().strip() if ready else ""
+    if not line:
+        proc.kill()
+        _, err = proc.communicate(timeout=10)
+        raise AssertionError(f"{proc.args[3:5]} printed no first line within {timeout:g} s: {err[-2000:]}")
+    return line
 
 
 def _stop(proc: subprocess.Popen[str]) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import selectors
 import signal
 import subprocess
 import sys
@@ -157,6 +158,9 @@ def _spawn(*args: str) -> subprocess.Popen:
 def test_cli_prints_url_draws_png_and_stops_on_sigterm(tmp_path: Path) -> None:
     proc = _spawn("--png-dir", str(tmp_path), "-q")
     try:
+        with selectors.DefaultSelector() as sel:  # a deadline, not a blocking read that could hang the suite
+            sel.register(proc.stdout, selectors.EVENT_READ)
+            assert sel.select(20), "ferhal-mock pepper printed no URL within 20 s"
         url = proc.stdout.readline().strip()
         assert url.startswith("tcp://127.0.0.1:")
         s = qi.Session()
