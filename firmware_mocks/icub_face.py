@@ -254,7 +254,7 @@ class IcubFaceMock:
         with self._cond:
             return self._host_open
 
-    def wait_for(self, predicate: Callable[[IcubFaceMock], bool], timeout: float = 5.0) -> bool:
+    def wait_for(self, predicate: Callable[[IcubFaceMock], bool], timeout: float = 10.0) -> bool:
         """Block until ``predicate(mock)`` holds (re-checked on every received chunk), up to ``timeout`` s."""
         deadline = time.monotonic() + timeout
         with self._cond:

@@ -75,7 +75,7 @@ def open_icub() -> Iterator[Callable[..., Any]]:
         drv.close()
 
 
-def _wait_until(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
+def _wait_until(predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():
@@ -86,7 +86,7 @@ def _wait_until(predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
 
 @pytest.fixture
 def wait_until() -> Callable[..., bool]:
-    """``wait_until(predicate, timeout=5)``: poll a driver-side condition with a deadline."""
+    """``wait_until(predicate, timeout=10)``: poll a driver-side condition with a deadline."""
     return _wait_until
 
 

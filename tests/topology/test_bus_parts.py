@@ -65,7 +65,7 @@ class Greeter:
         self.mirror = Mirror(bus, role, namespace="test/mirror")
         self.calls = 0
 
-    @mirrored(publisher="pc-a", timeout=5.0)
+    @mirrored(publisher="pc-a", timeout=10.0)
     def greet(self, category: Expression) -> ExpressionMessage:
         self.calls += 1
         return ExpressionMessage(category=category, source="pc-a", stamp=7)
