@@ -8,9 +8,9 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("qi")
-
-from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock  # noqa: E402
+# qi is in the test extra (pyproject.toml): a missing or broken libqi must fail here, not skip every
+# Pepper test unnoticed (the system tests need it too, without a skip)
+from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
 
 DEADLINE = 10.0
 
