@@ -78,9 +78,10 @@ def test_round_trip(msg: object) -> None:
 @given(st.binary(max_size=200))
 def test_random_bytes_only_raise_protocol_error(data: bytes) -> None:
     try:
-        decode(data)
+        msg = decode(data)
     except ProtocolError:
-        pass
+        return
+    assert decode(encode(msg)) == msg  # whatever decodes is a valid message
 
 
 @FAST
@@ -99,9 +100,10 @@ def test_mutated_messages_only_raise_protocol_error(msg: object, data: st.DataOb
         else:
             del wire[i:]
     try:
-        decode(bytes(wire))
+        got = decode(bytes(wire))
     except ProtocolError:
-        pass
+        return
+    assert decode(encode(got)) == got  # a mutation that still decodes gave a valid message
 
 
 @FAST
