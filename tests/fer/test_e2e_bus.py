@@ -50,10 +50,12 @@ def _stop(proc: subprocess.Popen) -> int:
 
 
 @pytest.fixture
-def broker():
+def broker(tmp_path):
     port = _free_port()
+    conf = tmp_path / "mosquitto.conf"  # loopback only (``-p`` alone listens on every interface)
+    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
     proc = subprocess.Popen(
-        [MOSQUITTO, "-p", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        [MOSQUITTO, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
 
     def up() -> bool:
@@ -70,7 +72,7 @@ def broker():
         _stop(proc)
 
 
-def test_cam_to_fer_through_the_broker(broker, faces_dir):
+def test_cam_to_fer_through_the_broker(broker, faces_dir, tmp_path):
     import paho.mqtt.client as mqtt
 
     got: queue.Queue = queue.Queue(maxsize=1000)
@@ -80,11 +82,13 @@ def test_cam_to_fer_through_the_broker(broker, faces_dir):
     client.subscribe([("ferhal/expressions/esr9", 0), ("ferhal/status/fer", 0)])
     client.loop_start()
     url = f"mqtt://127.0.0.1:{broker}"
-    fer = subprocess.Popen(
-        [sys.executable, "-m", "ferhal.fer.node", "--broker", url, "--status-interval", "0.5"],
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    # logs go to files: a pipe nobody reads until the end could fill and stall the process
+    fer_log, cam_log = tmp_path / "fer.log", tmp_path / "cam.log"
+    with open(fer_log, "wb") as log:
+        fer = subprocess.Popen(
+            [sys.executable, "-m", "ferhal.fer.node", "--broker", url, "--status-interval", "0.5"],
+            stderr=log,
+        )
     cam = None
     try:
         statuses: list[StatusMessage] = []
@@ -100,25 +104,12 @@ def test_cam_to_fer_through_the_broker(broker, faces_dir):
             return any(s.state == State.ONLINE for s in statuses)
 
         _wait(online, 30, "ferhal-fer online status")
-        cam = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "ferhal.fer.cam",
-                str(faces_dir / "astronaut.png"),
-                "--loop",
-                "--fps",
-                "10",
-                "--size",
-                "native",
-                "--camera",
-                "esr9",
-                "--broker",
-                url,
-            ],
-            stderr=subprocess.PIPE,
-            text=True,
-        )
+        with open(cam_log, "wb") as log:
+            cam = subprocess.Popen(
+                [sys.executable, "-m", "ferhal.fer.cam", str(faces_dir / "astronaut.png"), "--loop",
+                 "--fps", "10", "--size", "native", "--camera", "esr9", "--broker", url],
+                stderr=log,
+            )
 
         def enough() -> bool:
             drain()
@@ -136,5 +127,5 @@ def test_cam_to_fer_through_the_broker(broker, faces_dir):
         client.disconnect()
         rc_cam = _stop(cam) if cam else 0
         rc_fer = _stop(fer)
-    assert rc_cam == 0, cam.stderr.read() if cam else ""
-    assert rc_fer == 0, fer.stderr.read()
+    assert rc_cam == 0, cam_log.read_text(errors="replace") if cam else ""
+    assert rc_fer == 0, fer_log.read_text(errors="replace")
