@@ -163,11 +163,17 @@ def test_bridge_to_a_can_board(fd: bool, wait_for) -> None:
         transport.close()
 
 
-def test_ferhal_link_end_to_end_over_a_broker(broker, closing, wait_for) -> None:
+def _start_link(log: Path, *args: str) -> subprocess.Popen[str]:
+    """ferhal-link with its output in a file (a pipe nobody reads could fill up and stall it)."""
+    with open(log, "wb") as out:
+        return subprocess.Popen([sys.executable, "-m", "ferhal.link", *args], stdout=out, stderr=subprocess.STDOUT,
+                                text=True)
+
+
+def test_ferhal_link_end_to_end_over_a_broker(broker, closing, wait_for, tmp_path: Path) -> None:
     """ferhal-link as a process between a pty board and the broker; the test speaks only to the bus."""
     board, pty = _start_board("--name", "led1", "--heartbeat", "0.3")
-    link = subprocess.Popen([sys.executable, "-m", "ferhal.link", "--serial", pty, "--name", "led1",
-                             "--broker", broker.url, "-v"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    link = _start_link(tmp_path / "link.log", "--serial", pty, "--name", "led1", "--broker", broker.url, "-v")
     try:
         bus = closing(ferhal.connect(broker.url, node="e2e-test"))
         seen: list[StatusMessage] = []
@@ -201,7 +207,7 @@ def test_ferhal_link_refuses_bad_arguments() -> None:
     assert proc.returncode == 2  # argparse: --serial or --can-channel is required
 
 
-def test_ferhal_link_counts_bad_frames_and_routes_by_kind(broker, closing, wait_for) -> None:
+def test_ferhal_link_counts_bad_frames_and_routes_by_kind(broker, closing, wait_for, tmp_path: Path) -> None:
     """The test is the device (the master side of a pty): garbage and messages up, expressions down."""
     import tty
 
@@ -210,8 +216,7 @@ def test_ferhal_link_counts_bad_frames_and_routes_by_kind(broker, closing, wait_
     master, slave = os.openpty()
     tty.setraw(slave)
     path = os.ttyname(slave)
-    link = subprocess.Popen([sys.executable, "-m", "ferhal.link", "--serial", path, "--name", "dev",
-                             "--broker", broker.url], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    link = _start_link(tmp_path / "link.log", "--serial", path, "--name", "dev", "--broker", broker.url)
     try:
         bus = closing(ferhal.connect(broker.url, node="e2e-dev"))
         got: list[tuple[str, object]] = []
