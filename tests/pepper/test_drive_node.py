@@ -52,16 +52,24 @@ def test_node_with_unknown_group_exits_with_one_line(broker, mock: NaoqiLedsMock
     finally:
         if proc.poll() is None:
             proc.kill()
+            proc.wait(timeout=10)
     assert proc.returncode == 1
     assert "TailLeds" in err and err.strip().count("\n") == 0, err
 
 
-@pytest.mark.parametrize("args", [["--url", "tcp://127.0.0.1:{port}"], ["--fade", "0.5"]])
-def test_node_cannot_start_without_a_robot(broker, free_port, args: list[str]) -> None:
+@pytest.mark.parametrize(
+    ("args", "rc", "says"),
+    [
+        (["--url", "tcp://127.0.0.1:{port}"], 1, "cannot connect to NAOqi at tcp://127.0.0.1:"),  # nobody there
+        (["--fade", "0.5"], 2, "the following arguments are required: --url"),  # argparse
+    ],
+)
+def test_node_cannot_start_without_a_robot(broker, free_port, args: list[str], rc: int, says: str) -> None:
     proc = _drive("--broker", broker.url, *[a.format(port=free_port()) for a in args])
     try:
         _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode != 0 and err.strip()
+            proc.wait(timeout=10)
+    assert proc.returncode == rc and says in err, err

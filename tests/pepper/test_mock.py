@@ -189,6 +189,7 @@ def test_cli_busy_port_is_a_one_line_error(mock: NaoqiLedsMock) -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
+            proc.wait(timeout=10)
     assert proc.returncode == 1
     assert err.strip().count("\n") == 0 and "cannot listen" in err
 
