@@ -66,10 +66,11 @@ def test_bytes_and_messages_are_the_same_on_the_wire(broker, closing) -> None:
 
 def test_publishing_a_non_message_is_a_protocol_error(broker, closing) -> None:
     pub = _connect(broker, closing)
-    with pytest.raises(ProtocolError):
+    with pytest.raises(ProtocolError, match="cannot encode dict: not a protocol v1 message"):
         pub.publish("x", {"kind": 1})
-    with pytest.raises((ProtocolError, TypeError)):
+    with pytest.raises(ProtocolError, match="cannot encode str: not a protocol v1 message"):
         pub.publish("x", "text is not a message")
+    assert pub.stats.published == 0  # nothing went out
 
 
 def test_undecodable_payloads_are_counted_not_delivered(broker, closing, wait_for) -> None:
