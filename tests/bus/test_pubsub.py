@@ -80,8 +80,10 @@ def test_messages_iterator_and_idle_timeout(broker, closing, wait_for) -> None:
     got = list(stream)  # ends after 0.5 s without a message
     assert got == [(f"it/{i % 2}", bytes([i])) for i in range(5)]
     stream.close()
+    probe = sub.messages("it/+", raw=True)
     pub.publish("it/0", b"late", qos=1)
-    assert stream.get(timeout=0.2) is None
+    assert probe.get(timeout=10) == ("it/0", b"late")  # the client got it...
+    assert stream.get(timeout=0.2) is None and stream.received == 5  # ...the closed stream did not
 
 
 def test_bounded_queue_drops_oldest_and_counts(broker, closing, wait_for) -> None:
