@@ -59,11 +59,12 @@ async def _serve(broker: object) -> None:
     from ferhal.broker.server import Broker
 
     assert isinstance(broker, Broker)
-    await broker.start()
+    # handlers first: a SIGTERM that arrives once the port listens must stop cleanly, not kill the process
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    await broker.start()
     await stop.wait()
     log.info("stopping")
     await broker.stop()
