@@ -94,11 +94,17 @@ def parse_password_file(text: str, where: str = "users file") -> dict[str, Passw
 def load_password_file(path: str | Path) -> dict[str, PasswordHash]:
     """Read a password file."""
     path = Path(path)
+    return parse_password_file(load_text(path), f"users file {path}")
+
+
+def load_text(path: Path) -> str:
+    """A users file's text; ConfigError naming the file when it cannot be read as UTF-8."""
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ConfigError(f"users file {path}: cannot read ({exc.strerror})") from exc
-    return parse_password_file(text, f"users file {path}")
+        raise ConfigError(f"users file {path}: cannot read ({exc.strerror or exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"users file {path}: byte {exc.start} is not UTF-8 (the file must be UTF-8 text)") from exc
 
 
 def set_password(path: str | Path, user: str, password: str) -> None:
@@ -109,15 +115,20 @@ def set_password(path: str | Path, user: str, password: str) -> None:
     path = Path(path)
     lines: list[str] = []
     if path.exists():
-        text = path.read_text(encoding="utf-8")
+        text = load_text(path)
         parse_password_file(text, f"users file {path}")  # refuse to rewrite a broken file
         lines = [ln for ln in text.splitlines() if ln.split(":", 1)[0] != user]
     lines.append(f"{user}:{hash_password(password.encode('utf-8')).format()}")
     tmp = path.with_name(path.name + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write("\n".join(lines) + "\n")
-    os.replace(tmp, path)
+    try:
+        # O_EXCL after unlinking: a stale tmp file (say mode 0644) would keep its mode under O_CREAT
+        tmp.unlink(missing_ok=True)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write("\n".join(lines) + "\n")
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise ConfigError(f"users file {path}: cannot write ({exc.strerror or exc})") from exc
 
 
 class Authenticator:

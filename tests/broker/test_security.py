@@ -243,3 +243,20 @@ def test_module_entry_point_runs() -> None:
         timeout=DEADLINE,
     )
     assert r.returncode == 0 and "--config" in r.stdout
+
+
+def test_passwd_into_a_missing_folder_is_one_line(tmp_path: Path) -> None:
+    r = _passwd(tmp_path / "no-such-dir" / "users", "alice", "s3cret")
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "no-such-dir" in r.stderr
+
+
+def test_passwd_file_is_private_even_over_a_stale_tmp_file(tmp_path: Path) -> None:
+    f = tmp_path / "users"
+    stale = tmp_path / "users.tmp"  # left behind by an interrupted earlier run, world-readable
+    stale.write_text("junk\n")
+    stale.chmod(0o644)
+    set_password(f, "alice", "s3cret")
+    assert f.stat().st_mode & 0o077 == 0
+    assert load_password_file(f)["alice"].verify(b"s3cret")
