@@ -66,6 +66,9 @@ class BrokerConfig:
 
     def validate(self) -> BrokerConfig:
         """Check ranges; raise ConfigError naming the field, the value and the rule."""
+        if not self.host.strip():
+            # asyncio's create_server reads an empty host as "every interface": never by accident
+            raise ConfigError(f"host: {self.host!r} is empty; give an address (0.0.0.0 for every interface)")
         if not 0 <= self.port <= 65535:
             raise ConfigError(f"port: {self.port} is not in 0..65535")
         if not 0 <= self.tls_port <= 65535:

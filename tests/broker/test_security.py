@@ -208,6 +208,7 @@ def test_tls_listener(ferhal_factory, paho_factory, tmp_path: Path) -> None:
         ("[tls]\ncertfile = 'a.pem'\n", "together"),
         ("[acl.users.a]\npublish = 'x'\n", "list"),
         ("port = [", "not valid TOML"),
+        ("host = ''\n", "host: '' is empty"),  # asyncio would listen on every interface
     ],
 )
 def test_bad_config_exits_with_one_line(tmp_path: Path, text: str, rule: str) -> None:
