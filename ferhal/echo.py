@@ -33,10 +33,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-class Rates:
-    """Per-topic counts over one reporting period."""
+#: distinct topics counted per period; the rest share one row (topic names come from the bus)
+MAX_TOPICS = 1000
+OTHER = "(other topics)"
 
-    def __init__(self) -> None:
+
+class Rates:
+    """Per-topic counts over one reporting period, for at most ``max_topics`` topics (the rest pooled)."""
+
+    def __init__(self, max_topics: int = MAX_TOPICS) -> None:
+        self.max_topics = max_topics
         self.reset(time.monotonic())
 
     def reset(self, now: float) -> None:
@@ -46,6 +52,8 @@ class Rates:
         self.bad: dict[str, int] = defaultdict(int)
 
     def add(self, topic: str, size: int, ok: bool) -> None:
+        if topic not in self.count and len(self.count) >= self.max_topics:
+            topic = OTHER
         self.count[topic] += 1
         self.size[topic] += size
         if not ok:
@@ -119,7 +127,9 @@ def main(argv: list[str] | None = None) -> int:
                 item = stream.get(timeout=min(wait, 0.5))
                 if item is not None:
                     topic, payload = item
-                    rates.add(topic, len(payload), _show(topic, payload, args, out))
+                    ok = _show(topic, payload, args, out)
+                    if args.stats:  # only --stats reports (and resets) the rates
+                        rates.add(topic, len(payload), ok)
                     seen += 1
                     if args.count and seen >= args.count:
                         break

@@ -172,3 +172,17 @@ def test_echo_count_exits_by_itself(broker, echo_procs) -> None:
             pub.publish("ferhal/expressions/esr9", EXPR.replace(seq=i), qos=1)
     assert [e.line().split()[3] for _ in range(2)] == ["#0", "#1"]
     assert e.proc.wait(timeout=10) == 0
+
+
+def test_echo_rates_pool_topics_beyond_the_cap() -> None:
+    from ferhal.echo import OTHER, Rates
+
+    rates = Rates(max_topics=3)
+    for i in range(10):
+        rates.add(f"ferhal/flood/{i}", 5, ok=i % 2 == 0)
+    rates.add("ferhal/flood/1", 5, ok=True)  # a topic already counted keeps its own row
+    assert set(rates.count) == {"ferhal/flood/0", "ferhal/flood/1", "ferhal/flood/2", OTHER}
+    assert rates.count["ferhal/flood/1"] == 2 and rates.count[OTHER] == 7
+    assert sum(rates.count.values()) == 11 and rates.bad[OTHER] == 4
+    lines = rates.report(time.monotonic(), as_json=False)
+    assert len(lines) == 4 and any(OTHER in ln and "7 msgs" in ln for ln in lines)
