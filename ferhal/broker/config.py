@@ -33,6 +33,7 @@ class BrokerConfig:
     max_inflight: int = 20
     connect_timeout: float = 10.0
     max_retained: int = 100_000
+    max_sessions: int = 10_000  # live + offline persistent; the oldest offline one is evicted for a new one
     # $SYS
     sys_interval: float = 10.0
     # auth
@@ -79,6 +80,7 @@ class BrokerConfig:
             "max_queued_messages",
             "max_inflight",
             "max_retained",
+            "max_sessions",
         ):
             v = getattr(self, name)
             if v < 1:
@@ -108,6 +110,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, type | tuple[type, ...]]]] = {
         "max_inflight": ("max_inflight", int),
         "connect_timeout": ("connect_timeout", (int, float)),
         "max_retained": ("max_retained", int),
+        "max_sessions": ("max_sessions", int),
     },
     "sys": {"interval": ("sys_interval", (int, float))},
     "auth": {"users_file": ("users_file", str), "allow_anonymous": ("allow_anonymous", bool)},

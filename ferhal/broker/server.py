@@ -399,6 +399,12 @@ class Connection(asyncio.Protocol):
         b = self.broker
         cid = c.client_id
         old = b.sessions.get(cid)
+        if old is None and not b.make_room():
+            b.stats.connections_refused += 1
+            self._refuse(
+                ConnackCode.SERVER_UNAVAILABLE, f"session limit {b.config.max_sessions} reached, none offline"
+            )
+            return
         if old is not None and old.connection is not None:
             prev: Connection = old.connection
             log.debug("%s: taken over by a new connection from %s", cid, self.peer)
@@ -414,6 +420,7 @@ class Connection(asyncio.Protocol):
         else:
             session = old
             session_present = True
+            b.sessions[cid] = b.sessions.pop(cid)  # most recently used last: eviction takes the front
         session.connection = self
         self.session = session
         self.client_id = cid
@@ -602,6 +609,20 @@ class Broker:
             self.publish(will)
         else:
             self.stats.publish_denied += 1
+
+    def make_room(self) -> bool:
+        """Keep the session table under max_sessions for one new session: evict the least recently
+        connected offline one; False when every stored session is connected."""
+        if len(self.sessions) < self.config.max_sessions:
+            return True
+        for s in self.sessions.values():
+            if s.connection is None:
+                log.info("session limit %d: forgetting offline session %r (%d queued message(s))",
+                         self.config.max_sessions, s.client_id, len(s.queue))
+                self.stats.messages_dropped += len(s.queue)
+                self.discard_session(s)
+                return True
+        return False
 
     def discard_session(self, s: Session) -> None:
         """Forget a session and its subscriptions."""

@@ -63,3 +63,38 @@ def _listening_addresses(port: int) -> set[str]:
 def test_daemon_binds_loopback_by_default(ferhal_factory) -> None:
     b = ferhal_factory()
     assert _listening_addresses(b.port) == {"0100007F"}  # 127.0.0.1, little-endian hex
+
+
+async def _persistent_sessions(n: int, limit: int) -> tuple[int, list[bool]]:
+    broker = Broker(BrokerConfig(port=0, sys_interval=0, max_sessions=limit))
+    await broker.start()
+    host, port = broker.addresses["mqtt"]
+
+    async def visit(cid: str, subscribe: bool) -> bool:
+        reader, writer = await asyncio.open_connection(host, port)
+        dec, pending = codec.StreamDecoder(), []
+        writer.write(codec.encode(codec.Connect(client_id=cid, clean_session=False)))
+        ack = await _read(reader, dec, pending)
+        assert isinstance(ack, codec.Connack) and ack.return_code == 0, ack
+        if subscribe:
+            writer.write(codec.encode(codec.Subscribe(1, [(f"t/{cid}", 1)])))
+            await _read(reader, dec, pending)
+        writer.write(codec.encode(codec.Disconnect()))
+        assert await asyncio.wait_for(reader.read(), 10) == b""  # the broker closed its side
+        writer.close()
+        return ack.session_present
+
+    try:
+        for i in range(n):  # every client id leaves a persistent session behind
+            await visit(f"p{i}", subscribe=True)
+        kept = len(broker.sessions)
+        present = [await visit(f"p{i}", subscribe=False) for i in (n - 1, 0)]
+        return kept, present
+    finally:
+        await broker.stop()
+
+
+def test_offline_persistent_sessions_are_bounded_oldest_evicted() -> None:
+    kept, (newest_present, oldest_present) = asyncio.run(_persistent_sessions(n=8, limit=3))
+    assert kept == 3
+    assert newest_present and not oldest_present
