@@ -189,8 +189,9 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
         m[k] = v
     if pos != end:
         raise ProtocolError(f"{end - pos} trailing byte(s) after the message at offset {pos}")
-    kind = _KINDS.get(m.get(0))  # type: ignore[arg-type]
-    if kind is None or type(m[0]) is not int:
+    k0 = m.get(0)
+    kind = _KINDS.get(k0) if type(k0) is int else None  # an array or map value is unhashable
+    if kind is None:
         if 0 not in m:
             raise ProtocolError("missing required key 0 (kind)")
         raise ProtocolError(f"key 0 (kind) = {_short(m[0])}: must be 1 (expression), 2 (frame) or 3 (status)")

@@ -123,10 +123,10 @@ _GOOD_SOURCES: set[str] = set()
 
 def check_source(v: Any) -> str:
     """A source name: 1..32 bytes of ``[a-z0-9_.-]`` (valid names are remembered, a few hundred at most)."""
-    if v in _GOOD_SOURCES:
-        return v  # type: ignore[no-any-return]
-    if not isinstance(v, str):
+    if not isinstance(v, str):  # first: an array or map from the wire is unhashable
         raise ProtocolError(f"key 3 (source) = {v!r}: must be a text string")
+    if v in _GOOD_SOURCES:
+        return v
     if _SOURCE_RE.fullmatch(v.encode("utf-8", "surrogatepass")) is None:
         raise ProtocolError(f"key 3 (source) = {v!r}: must be 1..32 characters of [a-z0-9_.-]")
     if len(_GOOD_SOURCES) < 512:
@@ -147,7 +147,7 @@ class _Message:
     stamp: int = field(default_factory=now_us)
 
     def _check_common(self) -> None:
-        if self.source not in _GOOD_SOURCES:
+        if type(self.source) is not str or self.source not in _GOOD_SOURCES:
             check_source(self.source)
         seq, stamp = self.seq, self.stamp
         if not (type(seq) is int and 0 <= seq < SEQ_LIMIT):

@@ -119,3 +119,26 @@ def test_deframer_raw_mode_and_small_limit() -> None:
     assert d2.feed(frame(m)) == [bytes.fromhex(frame(m).hex())[:0] + __import__("ferhal").protocol.encode(m)]
     with pytest.raises(ValueError):
         Deframer(max_message_size=0)
+
+
+@pytest.mark.parametrize(
+    ("hexmsg", "key"),
+    [
+        ("a10080", r"key 0 \(kind\)"),
+        ("a100a0", r"key 0 \(kind\)"),
+        ("a20081000101", r"key 0 \(kind\)"),
+        # an expression message whose source (key 3) is an array / a map (found by fuzzing the decoder)
+        ("a500010107020003a00a01", r"key 3 \(source\)"),
+        ("a500010107020003800a01", r"key 3 \(source\)"),
+    ],
+)
+def test_a_container_where_a_scalar_belongs_is_a_protocol_error(hexmsg: str, key: str) -> None:
+    # an array or map value is unhashable: set/dict lookups on it must not raise TypeError
+    from ferhal.protocol import ProtocolError, decode
+
+    with pytest.raises(ProtocolError, match=key):
+        decode(bytes.fromhex(hexmsg))
+    good = ExpressionMessage(category=Expression.HAPPY, source="t", seq=1, stamp=1)
+    d = Deframer()
+    assert d.feed(frame_bytes(bytes.fromhex(hexmsg)) + frame(good)) == [good]
+    assert d.dropped == 1
