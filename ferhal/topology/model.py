@@ -270,7 +270,25 @@ def _typed(v: Any, fspec: dict[str, Any], where: str) -> Any:
     choices = fspec.get("choices")
     if choices is not None and v not in choices:
         raise ConfigError(f"{where} = {v!r}: must be one of {', '.join(repr(c) for c in choices)}")
+    mqtt = fspec.get("mqtt")
+    if mqtt is not None:
+        _check_topics(v, mqtt, fspec, where)
     return v
+
+
+def _check_topics(v: Any, mqtt: str, fspec: dict[str, Any], where: str) -> None:
+    """Topics are checked here, at load time: a bad one would otherwise fail in a running thread."""
+    from ferhal.bus.topics import check_pattern, check_topic
+
+    check = check_topic if mqtt == "topic" else check_pattern
+    values = v if isinstance(v, list) else [v]
+    for t in values:
+        if t == "" and fspec.get("default") == "":
+            continue  # unset: the tool's own default topic
+        try:
+            check(t)
+        except ConfigError as exc:
+            raise ConfigError(f"{where} = {v!r}: {exc}") from None
 
 
 def _active(when: Any, variables: dict[str, str], label: str) -> bool:
@@ -307,6 +325,7 @@ def _check_forward_cycles(topo: Topology) -> None:
         for t in f["to"]:
             if "+" in t or "#" in t:
                 raise ConfigError(f"{topo.path}: {f.label}: to = {t!r}: a destination topic has no wildcards")
+            _check_topics(t, "topic", {}, f"{topo.path}: {f.label}: to")
 
     def dest_broker(f: Component) -> str:
         return f.get("broker") or topo.broker

@@ -121,3 +121,30 @@ def test_set_options_and_files(tmp_path: Path) -> None:
     p = tmp_path / "lab.toml"
     p.write_text(BASE)
     assert load_topology(p, {"cam_source": "icub"}).name == "lab"
+
+
+MANAGER = "[nodes.a.manager]\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        # a bad topic used to pass validation and kill the manager's thread at its first publish
+        (MANAGER + 'outputs = ["ferhal/expressions/ic+ub"]\n', r"manager #1: outputs = .*ic\+ub.*wildcard"),
+        ('[[nodes.a.forward]]\nfrom = "a"\nto = ["b", "c\\u0000"]\n', r"forward#1: to = 'c\\x00': .*NUL"),
+        (MANAGER + 'input = "ferhal/#/esr9"\n', r"manager #1: input = .*'#' must be a whole level"),
+        ('[nodes.a.fer]\noutput = ""\n', r"fer #1: output = '': .*empty"),
+        ('[nodes.a.fer]\ninput = "ferhal/frames/x\\u0000"\n', r"fer #1: input = .*NUL"),
+        ('[[nodes.a.forward]]\nfrom = "a/b#"\nto = "c"\n', r"forward #1: from = 'a/b#'"),
+        ('[nodes.a.driver]\ndriver = "icub"\ntopic = "x/+y"\n', r"driver #1: topic = 'x/\+y'"),
+        ('[nodes.a.camera]\nname = "c"\nsource = "0"\ntopic = "f/#"\n', r"camera #1: topic = 'f/#'"),
+    ],
+)
+def test_topics_are_checked_before_anything_starts(text: str, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        parse_topology(text, "lab.toml")
+
+
+def test_empty_optional_topics_keep_their_defaults() -> None:
+    t = parse_topology('[nodes.a.camera]\nname = "c"\nsource = "0"\n[nodes.a.driver]\ndriver = "icub"\n')
+    assert t.node("a").of_kind("camera")[0]["topic"] == "" and t.node("a").of_kind("driver")[0]["topic"] == ""
