@@ -18,7 +18,9 @@ import numpy as np
 
 from ferhal import ConfigError, FerhalError
 from ferhal.bus.cli import add_common_arguments, setup_logging
+from ferhal.bus.topics import check_topic
 from ferhal.protocol import Encoding, FrameMessage, State, next_seq, now_us
+from ferhal.protocol.messages import check_source
 
 log = logging.getLogger("ferhal.cam")
 
@@ -135,8 +137,8 @@ class Pacer:
     """Sleeps to hold a target rate; when late by more than a period it resets instead of bursting."""
 
     def __init__(self, fps: float, stop: threading.Event | None = None) -> None:
-        if fps <= 0:
-            raise ConfigError(f"--fps {fps}: must be > 0")
+        if not 0 < fps < float("inf"):  # nan stopped the loop, inf made it spin without sleeping
+            raise ConfigError(f"--fps {fps}: must be a finite number > 0")
         self.period = 1.0 / fps
         self.stop = stop or threading.Event()
         self._next = time.monotonic()
@@ -191,6 +193,8 @@ def main(argv: list[str] | None = None) -> int:
         if not 1 <= args.quality <= 100:
             raise ConfigError(f"--quality {args.quality}: must be 1..100")
         size = parse_size(args.size)
+        check_topic(topic)  # checked now, not at the first frame
+        check_source(args.camera)
         frames = open_source(args.source, loop=args.loop)
         pacer = Pacer(args.fps, stop)
         bus = ferhal.connect(args.broker, node=args.node or f"cam-{args.camera}")

@@ -17,7 +17,9 @@ from typing import Any
 
 from ferhal import FerhalError
 from ferhal.bus.cli import add_common_arguments, setup_logging
+from ferhal.bus.topics import check_pattern, check_topic
 from ferhal.protocol import Expression, ExpressionMessage, State, next_seq, now_us
+from ferhal.protocol.messages import check_source
 
 from .recognizer import FaceResult, Recognizer
 from .smoothing import ModeFilter
@@ -170,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args)
     source = args.source or args.output.rstrip("/").rsplit("/", 1)[-1]
     try:
+        check_pattern(args.input)  # checked now, not at the first frame or face
+        check_topic(args.output)
+        check_source(source)
         cv2.setNumThreads(args.threads)
         recognizer = Recognizer.load(
             args.model, threads=args.threads, detector=DetectorConfig(detect_width=args.detect_width)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -102,3 +103,39 @@ def test_convert_keras_command_shows_progress(fer_hdf5, tmp_path):
         timeout=60,
     )
     assert "angry->anger" in info.stdout
+
+
+@pytest.mark.parametrize("fps", [0.0, -1.0, float("nan"), float("inf")])
+def test_pacer_refuses_rates_that_are_not_positive_and_finite(fps):
+    # nan used to stop the camera after one frame; inf made a loop that never sleeps
+    from ferhal.fer.cam import Pacer
+
+    with pytest.raises(ConfigError, match=r"--fps"):
+        Pacer(fps)
+
+
+FACE = str(Path(__file__).resolve().parents[2] / "ferhal" / "data" / "faces" / "astronaut.png")
+
+
+@pytest.mark.parametrize(
+    ("argv", "rule"),
+    [
+        (["ferhal.fer.cam", FACE, "--topic", "ferhal/frames/#"], "wildcard"),
+        (["ferhal.fer.cam", FACE, "--camera", "Cam0", "--node", "cam0"], "key 3 (source)"),
+        (["ferhal.fer.node", "--output", "ferhal/expressions/+"], "wildcard"),
+        (["ferhal.fer.node", "--input", "ferhal/#/x"], "'#' must be a whole level"),
+        (["ferhal.fer.node", "--source", "ESR9"], "key 3 (source)"),
+    ],
+)
+def test_bad_topics_and_sources_refuse_to_start(argv, rule):
+    # they used to start, then die at the first frame (or face) with "stopping: ..."
+    import socket
+
+    with socket.socket() as s:  # a port where no broker listens: the check must come first
+        s.bind(("127.0.0.1", 0))
+        url = f"mqtt://127.0.0.1:{s.getsockname()[1]}"
+    proc = subprocess.run([sys.executable, "-m", *argv, "--broker", url], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 1, proc.stderr
+    assert "cannot start" in proc.stderr and rule in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
