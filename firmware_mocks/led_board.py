@@ -31,7 +31,11 @@ MAX_MESSAGE = 4096
 
 
 class BadMessage(ValueError):
-    """A frame or message the board cannot use."""
+    """A frame or message the board cannot use; ``reason`` (the counter's key) holds no input values."""
+
+    def __init__(self, text: str, reason: str | None = None) -> None:
+        super().__init__(text)
+        self.reason = reason or text
 
 
 # ------------------------------------------------------------------ the board's own wire code
@@ -74,7 +78,7 @@ def cobs_unstuff(data: bytes) -> bytes:
     while i < len(data):
         code = data[i]
         if code == 0 or i + code > len(data):
-            raise BadMessage(f"COBS group at {i} runs past the frame")
+            raise BadMessage(f"COBS group at {i} runs past the frame", "COBS group runs past the frame")
         out += data[i + 1 : i + code]
         i += code
         if code != 0xFF and i < len(data):
@@ -131,7 +135,7 @@ def _read_head(buf: bytes, pos: int) -> tuple[int, int, int]:
     if ai < 24:
         return major, ai, pos
     if ai > 27:
-        raise BadMessage(f"unsupported CBOR additional info {ai}")
+        raise BadMessage(f"unsupported CBOR additional info {ai}", "unsupported CBOR additional info")
     width = 1 << (ai - 24)
     if pos + width > len(buf):
         raise BadMessage("truncated")
@@ -166,7 +170,7 @@ def read_uint_fields(buf: bytes) -> dict[int, int]:
         if kmaj != 0:
             raise BadMessage("map keys must be unsigned integers")
         if key in out:
-            raise BadMessage(f"duplicate key {key}")
+            raise BadMessage(f"duplicate key {key}", "duplicate key")
         vmaj, val, after = _read_head(buf, pos)
         out[key] = val if vmaj == 0 else -1
         pos = _skip(buf, pos, 1)
@@ -215,9 +219,10 @@ class LedBoard:
         self.seq = (self.seq + 1) % (1 << 32)
         return msg
 
-    def bad_frame(self, reason: str) -> None:
+    def bad_frame(self, reason: str, detail: str = "") -> None:
+        """Count a bad frame under ``reason`` (a fixed text: the counters stay bounded), log ``detail``."""
         self.errors[reason] += 1
-        log.warning("bad frame (%s); %d so far", reason, self.bad)
+        log.warning("bad frame (%s); %d so far", detail or reason, self.bad)
 
     def handle(self, message: bytes) -> bytes | None:
         """Take one message; return a status message to send if what the board shows changed."""
@@ -227,12 +232,12 @@ class LedBoard:
             if kind != KIND_EXPRESSION:
                 if kind in (KIND_FRAME, KIND_STATUS):
                     return None  # not for a LED board
-                raise BadMessage(f"kind {kind!r} unknown")
+                raise BadMessage(f"kind {kind!r} unknown", "kind unknown")
             category = fields.get(10)
             if category is None or not 0 <= category <= 7:
-                raise BadMessage(f"category {category!r} out of range")
+                raise BadMessage(f"category {category!r} out of range", "category out of range")
         except BadMessage as exc:
-            self.bad_frame(f"message: {exc}")
+            self.bad_frame(f"message: {exc.reason}", f"message: {exc}")
             return None
         self.shown += 1
         if category == self.category:
@@ -268,7 +273,7 @@ class StreamReceiver:
                 try:
                     out.append(from_frame(content))
                 except BadMessage as exc:
-                    self.board.bad_frame(f"frame: {exc}")
+                    self.board.bad_frame(f"frame: {exc.reason}", f"frame: {exc}")
         return out
 
 

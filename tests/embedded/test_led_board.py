@@ -149,3 +149,20 @@ def test_board_code_is_independent_of_the_codec() -> None:
     imported = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     imported += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
     assert imported and not [m for m in imported if m.startswith("ferhal") or m.startswith(".")]
+
+
+def test_board_error_counters_stay_bounded_whatever_the_values() -> None:
+    from ferhal.firmware_mocks import led_board
+
+    # the counters were keyed by the exception text, which holds the unknown kind / category value
+    board = led_board.LedBoard(name="flooded")
+    receiver = led_board.StreamReceiver(board)
+    for v in range(8, 208):
+        assert board.handle(bytes([0xA1, 0x00, 0x18, v])) is None  # {0: v}: an unknown kind
+        assert board.handle(bytes([0xA2, 0x00, 0x01, 0x0A, 0x18, v])) is None  # category v
+        assert receiver.feed(bytes([v, 1, 1, 0])) == []  # a COBS group that runs past its frame
+    assert board.bad == 600
+    assert dict(board.errors) == {
+        "message: kind unknown": 200, "message: category out of range": 200,
+        "frame: COBS group runs past the frame": 200,
+    }
