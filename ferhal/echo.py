@@ -107,8 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for t in args.topics:
             check_pattern(t)
-        if args.interval <= 0:
-            raise ConfigError(f"--interval {args.interval} must be positive seconds")
+        if not 0 < args.interval < float("inf"):  # nan would spin the --stats loop with zero timeouts
+            raise ConfigError(f"--interval {args.interval} must be a finite number of seconds > 0")
         bus = connect(args.broker)
     except (ConfigError, BusError) as exc:
         return fail(PROG, exc)

@@ -175,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
         check_pattern(args.input)  # checked now, not at the first frame or face
         check_topic(args.output)
         check_source(source)
+        if not 0 < args.status_interval < float("inf"):
+            raise FerhalError(f"--status-interval {args.status_interval}: must be a finite number of seconds > 0")
         cv2.setNumThreads(args.threads)
         recognizer = Recognizer.load(
             args.model, threads=args.threads, detector=DetectorConfig(detect_width=args.detect_width)

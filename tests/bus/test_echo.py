@@ -186,3 +186,13 @@ def test_echo_rates_pool_topics_beyond_the_cap() -> None:
     assert sum(rates.count.values()) == 11 and rates.bad[OTHER] == 4
     lines = rates.report(time.monotonic(), as_json=False)
     assert len(lines) == 4 and any(OTHER in ln and "7 msgs" in ln for ln in lines)
+
+
+@pytest.mark.parametrize("interval", ["nan", "inf", "0", "-2"])
+def test_echo_refuses_an_interval_that_is_not_positive_and_finite(free_port, interval: str) -> None:
+    # nan used to pass the check and spin the --stats loop with zero timeouts, never reporting
+    proc = subprocess.run([sys.executable, "-m", "ferhal.echo", "x", "--stats", "--interval", interval,
+                           "--broker", f"mqtt://127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 1
+    assert proc.stderr.startswith(f"ferhal-echo: --interval {float(interval)}"), proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1

@@ -125,6 +125,8 @@ FACE = str(Path(__file__).resolve().parents[2] / "ferhal" / "data" / "faces" / "
         (["ferhal.fer.node", "--output", "ferhal/expressions/+"], "wildcard"),
         (["ferhal.fer.node", "--input", "ferhal/#/x"], "'#' must be a whole level"),
         (["ferhal.fer.node", "--source", "ESR9"], "key 3 (source)"),
+        (["ferhal.fer.node", "--status-interval", "nan"], "--status-interval nan"),
+        (["ferhal.fer.node", "--status-interval", "-1"], "--status-interval -1"),
     ],
 )
 def test_bad_topics_and_sources_refuse_to_start(argv, rule):
