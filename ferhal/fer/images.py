@@ -69,9 +69,21 @@ def from_frame(msg: Any) -> Image:
         raise ImageError(f"frame data: empty ({w}x{h}, encoding {enc}); a frame must carry an image")
     buf = np.frombuffer(data, dtype=np.uint8)
     if enc in (JPEG, PNG):
-        img = cv2.imdecode(buf, cv2.IMREAD_ANYCOLOR)  # 8-bit grey or BGR, alpha dropped
+        kind = "jpeg" if enc == JPEG else "png"
+        # The header's size is checked before decoding: a few bytes can claim a huge image, and
+        # OpenCV would allocate it (or raise cv2.error past its pixel limit).
+        claimed = header_size(bytes(data[:65536]), enc)
+        if claimed is not None and claimed != (w, h):
+            raise ImageError(
+                f"frame data: decodes to {claimed[0]}x{claimed[1]} but width x height say {w}x{h} "
+                f"(from the {kind} header, not decoded)"
+            )
+        try:
+            img = cv2.imdecode(buf, cv2.IMREAD_ANYCOLOR)  # 8-bit grey or BGR, alpha dropped
+        except cv2.error as exc:
+            first = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            raise ImageError(f"frame data: {len(data)} bytes of {kind} refused by OpenCV: {first}") from None
         if img is None:
-            kind = "jpeg" if enc == JPEG else "png"
             raise ImageError(f"frame data: {len(data)} bytes do not decode as {kind} (corrupt or truncated)")
         if img.shape[1] != w or img.shape[0] != h:
             raise ImageError(
@@ -99,3 +111,37 @@ def to_image(obj: Any) -> Image:
     if all(hasattr(obj, a) for a in ("width", "height", "encoding", "data")):
         return from_frame(obj)
     raise ImageError(f"image: got {type(obj).__name__}, expected a numpy array or a FrameMessage")
+
+
+#: JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic): they carry the size
+_SOF = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
+
+
+def header_size(data: bytes, enc: int) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR or a JPEG's start-of-frame, or None if not found (OpenCV decides)."""
+    if enc == PNG:
+        if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR" and len(data) >= 24:
+            return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        return None
+    if data[:2] != b"\xff\xd8":
+        return None
+    pos = 2
+    while pos + 4 <= len(data):
+        if data[pos] != 0xFF:
+            return None
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # stand-alone markers have no length
+            pos += 2
+            continue
+        length = int.from_bytes(data[pos + 2 : pos + 4], "big")
+        if marker in _SOF:
+            if pos + 9 > len(data):
+                return None
+            return int.from_bytes(data[pos + 7 : pos + 9], "big"), int.from_bytes(data[pos + 5 : pos + 7], "big")
+        if marker == 0xDA or length < 2:  # start of scan before any frame header, or a broken length
+            return None
+        pos += 2 + length
+    return None

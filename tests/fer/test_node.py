@@ -118,3 +118,35 @@ def test_track_center_picks_the_face_nearest_the_middle(jpegs):
     center = FerNode(rec, track="center").process(frame)
     assert largest.raw == Expression.HAPPY and largest.face == faces[0].box
     assert center.raw == Expression.NEUTRAL and center.face == faces[1].box
+
+
+def _png_header(width: int, height: int) -> bytes:
+    """A PNG whose IHDR claims width x height (its pixel data is a few bytes: a decompression-bomb shape)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack("!I", len(body)) + kind + body + struct.pack("!I", zlib.crc32(kind + body))
+
+    ihdr = struct.pack("!IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 16)) + chunk(b"IEND", b"")
+
+
+def test_an_image_larger_than_declared_is_refused_before_decoding(recognizer, jpegs):
+    # a 70-byte PNG claiming 50000x50000 made cv2.imdecode raise cv2.error, which ended ferhal-fer
+    node = FerNode(recognizer)
+    huge = FrameMessage(source="cam0", width=320, height=240, encoding=Encoding.PNG, data=_png_header(50000, 50000))
+    assert node.process(huge) is None
+    bigger = FrameMessage(source="cam0", width=320, height=240, encoding=Encoding.PNG, data=_png_header(4000, 4000))
+    assert node.process(bigger) is None
+    assert node.errors["ImageError"] == 2
+    from ferhal.fer.images import ImageError, from_frame
+
+    with pytest.raises(ImageError, match=r"decodes to 4000x4000 but width x height say 320x240 \(from the png header"):
+        from_frame(bigger)
+    img, data = jpegs["astronaut"]
+    jpeg_lie = FrameMessage(source="cam0", width=img.shape[1] * 8, height=img.shape[0], encoding=Encoding.JPEG,
+                            data=data)
+    with pytest.raises(ImageError, match=rf"decodes to {img.shape[1]}x{img.shape[0]} .*jpeg header"):
+        from_frame(jpeg_lie)
+    assert node.process(_frame(img, data, 9)) is not None  # and good frames still work
