@@ -124,6 +124,7 @@ class Bus:
         reconnect_min: float = 0.5,
         reconnect_max: float = 30.0,
         queue_size: int = 1000,
+        max_queued: int = 10_000,
     ) -> None:
         self.url = url
         self.node = check_node(node) if node is not None else None
@@ -166,6 +167,8 @@ class Bus:
             self._client.tls_set(ca_certs=ca, cert_reqs=ssl.CERT_REQUIRED)
         elif ca_file is not None:
             raise ConfigError(f"ca_file {ca_file!r} given for {url}: a CA file needs an mqtts:// URL")
+        # QoS 1/2 publishes wait in paho while the connection is down; paho's default is no bound
+        self._client.max_queued_messages_set(max_queued)
         self._client.reconnect_delay_set(min_delay=reconnect_min, max_delay=reconnect_max)  # type: ignore[arg-type]
         self._client.on_pre_connect = self._on_pre_connect
         self._client.on_socket_open = _no_delay
@@ -265,7 +268,8 @@ class Bus:
         """Publish a protocol message (encoded here) or raw bytes; False if it could not be sent now.
 
         QoS 0 messages published while the connection is down are dropped (and counted);
-        QoS 1/2 messages wait in paho's queue and go out after the reconnect.
+        QoS 1/2 messages wait in paho's queue and go out after the reconnect (at most
+        ``max_queued`` unacknowledged ones: beyond that this returns False, counted).
         """
         if self._closed:
             raise BusError(f"bus to {self.url} is closed: cannot publish on {topic!r}")
@@ -274,10 +278,14 @@ class Bus:
             raise ConfigError(f"qos {qos!r} is invalid: MQTT QoS is 0, 1 or 2")
         payload = _payload(message)
         info = self._client.publish(topic, payload, qos=qos, retain=retain)
+        if qos > 0 and info.rc == MQTTErrorCode.MQTT_ERR_NO_CONN:
+            # paho queued it and sends it after the reconnect; left at NO_CONN, its is_published()
+            # raises RuntimeError for ever, which made every later QoS 1/2 publish and close() raise
+            info.rc = MQTTErrorCode.MQTT_ERR_SUCCESS
         ok = info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS
         with self._lock:
             self._counts["published" if ok else "publish_failed"] += 1
-            if qos > 0:
+            if qos > 0 and ok:
                 self._track(info)
             elif ok:
                 self._last_qos0 = info
@@ -592,6 +600,7 @@ def connect(
     reconnect_min: float = 0.5,
     reconnect_max: float = 30.0,
     queue_size: int = 1000,
+    max_queued: int = 10_000,
 ) -> Bus:
     """Connect to the broker at ``url`` and wait for its CONNACK (at most ``timeout`` seconds).
 
@@ -607,6 +616,8 @@ def connect(
         )
     if queue_size < 1:
         raise ConfigError(f"queue_size {queue_size!r} must be at least 1")
+    if max_queued < 1:
+        raise ConfigError(f"max_queued {max_queued!r} must be at least 1 (QoS 1/2 publishes held by the client)")
     if not 1 <= keepalive <= 65535:
         raise ConfigError(f"keepalive {keepalive!r} must be 1..65535 seconds")
     bus = Bus(
@@ -618,6 +629,7 @@ def connect(
         reconnect_min=reconnect_min,
         reconnect_max=reconnect_max,
         queue_size=queue_size,
+        max_queued=max_queued,
     )
     bus._start(timeout)
     return bus

@@ -266,3 +266,33 @@ def test_handler_may_subscribe_and_close_the_bus(broker, closing, wait_for) -> N
     assert later.got and later.got[0] == ("b", b"hi")
     pub.publish("c", b"", qos=1)
     wait_for(lambda: sub.closed and not sub.connected, what="the handler to close the bus")
+
+
+def test_qos1_publishes_held_while_down_are_bounded(broker, closing, wait_for) -> None:
+    # paho keeps QoS 1/2 publishes made while the connection is down; its queue had no bound
+    bus = _connect(broker, closing, max_queued=5)
+    broker.kill()
+    wait_for(lambda: not bus.connected, what="the client to notice the broker is gone")
+    sent = [bus.publish("q/held", f"m{i}".encode(), qos=1) for i in range(8)]
+    assert sent == [True] * 5 + [False] * 3
+    assert bus.stats.publish_failed == 3 and bus.stats.published == 5
+    broker.start()  # same port: the 5 held messages go out after the reconnect
+    wait_for(lambda: bus.connected, timeout=15, what="the client to reconnect")
+    assert bus.flush(timeout=10)
+    assert bus.publish("q/held", b"after", qos=1)  # acknowledged: room again
+
+
+def test_qos1_publish_while_down_does_not_break_later_publishes_or_close(broker, closing, wait_for) -> None:
+    # a QoS 1 publish during an outage left paho's info at NO_CONN: every later QoS 1/2 publish
+    # and close() then raised RuntimeError (the manager's thread and ferhal-link died of it)
+    bus = _connect(broker, closing)
+    broker.kill()
+    wait_for(lambda: not bus.connected, what="the client to notice the broker is gone")
+    assert bus.publish("q/down", b"first", qos=1)  # held by paho for the reconnect
+    assert bus.publish("q/down", b"second", qos=2)
+    broker.start()
+    wait_for(lambda: bus.connected, timeout=15, what="the client to reconnect")
+    assert bus.flush(timeout=10)  # both were sent after the reconnect and acknowledged
+    assert bus.publish("q/down", b"third", qos=1)
+    bus.close()
+    assert bus.stats.publish_failed == 0 and bus.stats.published == 3
