@@ -34,6 +34,7 @@ class BrokerConfig:
     connect_timeout: float = 10.0
     max_retained: int = 100_000
     max_sessions: int = 10_000  # live + offline persistent; the oldest offline one is evicted for a new one
+    max_subscriptions: int = 10_000  # topic filters per client; beyond it SUBACK 0x80
     # $SYS
     sys_interval: float = 10.0
     # auth
@@ -81,6 +82,7 @@ class BrokerConfig:
             "max_inflight",
             "max_retained",
             "max_sessions",
+            "max_subscriptions",
         ):
             v = getattr(self, name)
             if v < 1:
@@ -111,6 +113,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, type | tuple[type, ...]]]] = {
         "connect_timeout": ("connect_timeout", (int, float)),
         "max_retained": ("max_retained", int),
         "max_sessions": ("max_sessions", int),
+        "max_subscriptions": ("max_subscriptions", int),
     },
     "sys": {"interval": ("sys_interval", (int, float))},
     "auth": {"users_file": ("users_file", str), "allow_anonymous": ("allow_anonymous", bool)},

@@ -489,6 +489,12 @@ class Connection(asyncio.Protocol):
                 log.info("%s: subscribe %r refused: %s", s.client_id, f, err)
                 codes.append(codec.SUBACK_FAILURE)
                 continue
+            if f not in s.subscriptions and len(s.subscriptions) >= b.config.max_subscriptions:
+                b.stats.subscribe_denied += 1
+                log.info("%s: subscribe %r refused: %d filters is the limit", s.client_id, f,
+                         b.config.max_subscriptions)
+                codes.append(codec.SUBACK_FAILURE)
+                continue
             if not b.may_subscribe(self.username, s.client_id, f):
                 b.stats.subscribe_denied += 1
                 log.info("%s: subscribe %r denied by ACL", s.client_id, f)

@@ -98,3 +98,32 @@ def test_offline_persistent_sessions_are_bounded_oldest_evicted() -> None:
     kept, (newest_present, oldest_present) = asyncio.run(_persistent_sessions(n=8, limit=3))
     assert kept == 3
     assert newest_present and not oldest_present
+
+
+async def _subscribe_many(limit: int) -> list[codec.Packet]:
+    broker = Broker(BrokerConfig(port=0, sys_interval=0, max_subscriptions=limit))
+    await broker.start()
+    host, port = broker.addresses["mqtt"]
+    try:
+        reader, writer = await asyncio.open_connection(host, port)
+        dec, pending = codec.StreamDecoder(), []
+        writer.write(codec.encode(codec.Connect(client_id="greedy")))
+        writer.write(codec.encode(codec.Subscribe(1, [(f"t/{i}", 0) for i in range(5)])))
+        writer.write(codec.encode(codec.Subscribe(2, [("t/0", 1), ("t/9", 0)])))  # a re-subscribe still works
+        writer.write(codec.encode(codec.Unsubscribe(3, ["t/1"])))
+        writer.write(codec.encode(codec.Subscribe(4, [("t/9", 0)])))  # room again after the unsubscribe
+        got = [await _read(reader, dec, pending) for _ in range(5)]
+        writer.close()
+        return got
+    finally:
+        await broker.stop()
+
+
+def test_subscriptions_per_client_are_bounded() -> None:
+    # every distinct filter a client sent was kept: the session and the broker's index grew without bound
+    connack, first, second, unsuback, third = asyncio.run(_subscribe_many(limit=3))
+    assert connack == codec.Connack(0, False)
+    assert first == codec.Suback(1, [0, 0, 0, codec.SUBACK_FAILURE, codec.SUBACK_FAILURE])
+    assert second == codec.Suback(2, [1, codec.SUBACK_FAILURE])
+    assert unsuback == codec.Unsuback(3)
+    assert third == codec.Suback(4, [0])
