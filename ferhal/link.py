@@ -316,7 +316,11 @@ def main(argv: list[str] | None = None) -> int:
         node = check_node(f"{name}-link"[:32])
         if args.max_message < 1:
             raise ConfigError(f"--max-message {args.max_message}: must be at least 1")
-    except ConfigError as exc:
+        if not args.serial:  # the IDs are configuration: refused now, not retried in the reopen loop
+            from ferhal.protocol.can import CanConfig
+
+            CanConfig(rx_id=args.rx_id, tx_id=args.tx_id, extended_id=args.extended_id, fd=args.fd)
+    except FerhalError as exc:
         return fail(PROG, exc)
 
     def open_device() -> DeviceLink:

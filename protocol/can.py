@@ -54,11 +54,11 @@ class CanConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or not 0 <= v <= limit:
                 bits = 29 if self.extended_id else 11
-                raise ValueError(f"{name} = {v!r}: must be a {bits}-bit arbitration ID (0..0x{limit:X})")
+                raise ProtocolError(f"{name} = {v!r}: must be a {bits}-bit arbitration ID (0..0x{limit:X})")
         if self.rx_id == self.tx_id:
-            raise ValueError(f"rx_id = tx_id = 0x{self.rx_id:X}: a link needs two different IDs")
+            raise ProtocolError(f"rx_id = tx_id = 0x{self.rx_id:X}: a link needs two different IDs")
         if self.bitrate_switch and not self.fd:
-            raise ValueError("bitrate_switch = True: only meaningful with fd = True")
+            raise ProtocolError("bitrate_switch = True: only meaningful with fd = True")
 
     @property
     def max_size(self) -> int:

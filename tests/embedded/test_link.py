@@ -237,3 +237,22 @@ def test_ferhal_link_counts_bad_frames_and_routes_by_kind(broker, closing, wait_
         _stop(link)
         os.close(master)
         os.close(slave)
+
+
+@pytest.mark.parametrize(
+    ("args", "rule"),
+    [
+        (["--rx-id", "0x900"], "rx_id = 2304: must be a 11-bit arbitration ID"),
+        (["--rx-id", "0x7E0"], "a link needs two different IDs"),
+    ],
+)
+def test_link_refuses_bad_can_ids_in_one_line(free_port, args, rule) -> None:
+    # a bad ID raised ValueError inside the reopen loop: a traceback, after connecting to the broker
+    proc = subprocess.run(
+        [sys.executable, "-m", "ferhal.link", "--can-interface", "virtual", "--can-channel", "x", "--name", "dev",
+         "--broker", f"mqtt://127.0.0.1:{free_port()}", *args],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 1, proc.stderr
+    assert rule in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
