@@ -89,3 +89,22 @@ def test_node_names_are_protocol_sources(node: str) -> None:
     with pytest.raises(ferhal.ConfigError, match="node"):
         check_node(node)
     assert check_node("icub.face_1-a") == "icub.face_1-a"
+
+
+@pytest.mark.parametrize(
+    "url",
+    [
+        "mqtt://bob:s3cret@h:99999",
+        "mqtt://bob:s3cret@h:1/path",
+        "mqtt://bob:s3cret@h:1?ca=x",
+        "mqtt://bob:s3cret@h:",
+        "mqtt://:s3cret@h:1",
+        "http://bob:s3cret@h:1",
+    ],
+)
+def test_errors_and_repr_never_show_the_password(url: str) -> None:
+    # the error messages quoted the URL as given, password and all; repr() showed it too
+    with pytest.raises(ferhal.ConfigError) as info:
+        parse_url(url)
+    assert "s3cret" not in str(info.value) and "***" in str(info.value)
+    assert "s3cret" not in repr(parse_url("mqtt://bob:s3cret@h:1"))
