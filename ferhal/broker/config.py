@@ -33,6 +33,8 @@ class BrokerConfig:
     max_inflight: int = 20
     connect_timeout: float = 10.0
     max_retained: int = 100_000
+    max_sessions: int = 10_000  # live + offline persistent; the oldest offline one is evicted for a new one
+    max_subscriptions: int = 10_000  # topic filters per client; beyond it SUBACK 0x80
     # $SYS
     sys_interval: float = 10.0
     # auth
@@ -66,6 +68,9 @@ class BrokerConfig:
 
     def validate(self) -> BrokerConfig:
         """Check ranges; raise ConfigError naming the field, the value and the rule."""
+        if not self.host.strip():
+            # asyncio's create_server reads an empty host as "every interface": never by accident
+            raise ConfigError(f"host: {self.host!r} is empty; give an address (0.0.0.0 for every interface)")
         if not 0 <= self.port <= 65535:
             raise ConfigError(f"port: {self.port} is not in 0..65535")
         if not 0 <= self.tls_port <= 65535:
@@ -76,6 +81,8 @@ class BrokerConfig:
             "max_queued_messages",
             "max_inflight",
             "max_retained",
+            "max_sessions",
+            "max_subscriptions",
         ):
             v = getattr(self, name)
             if v < 1:
@@ -105,6 +112,8 @@ _SCHEMA: dict[str, dict[str, tuple[str, type | tuple[type, ...]]]] = {
         "max_inflight": ("max_inflight", int),
         "connect_timeout": ("connect_timeout", (int, float)),
         "max_retained": ("max_retained", int),
+        "max_sessions": ("max_sessions", int),
+        "max_subscriptions": ("max_subscriptions", int),
     },
     "sys": {"interval": ("sys_interval", (int, float))},
     "auth": {"users_file": ("users_file", str), "allow_anonymous": ("allow_anonymous", bool)},
