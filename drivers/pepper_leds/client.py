@@ -287,7 +287,7 @@ class PepperLeds(Driver):
         while not self._closed.is_set():
             try:
                 link = self._connect()
-            except FerhalError as exc:
+            except Exception as exc:  # FerhalError, or a robot answering nonsense: keep retrying
                 self._count("connect_failures")
                 with self._state_lock:
                     if not self._closed.is_set():

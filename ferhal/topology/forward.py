@@ -18,6 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from ferhal.errors import FerhalError
 from ferhal.protocol import Encoding, FrameMessage, ProtocolError
 
 log = logging.getLogger(__name__)
@@ -148,7 +149,7 @@ class Forward:
                 continue
             try:
                 out = transform_frame(msg, self.resize, self.encoding, self.quality)  # type: ignore[arg-type]
-            except ProtocolError as exc:
+            except FerhalError as exc:  # undecodable, or not re-encodable: drop it, keep forwarding
                 self.stats["bad_frames"] += 1
                 log.warning("%s: dropped a frame from %s: %s", self.label, topic, exc)
                 continue
