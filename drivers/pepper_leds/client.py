@@ -14,7 +14,7 @@ from urllib.parse import urlsplit
 from ferhal.protocol.categories import Expression
 
 from ferhal.drivers import Driver
-from ferhal.errors import ConfigError, DriverError, FerhalError
+from ferhal.errors import ConfigError, DriverError
 
 from .core import LedCall, LedConfig, LedPlanner
 
