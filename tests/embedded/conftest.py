@@ -1,10 +1,14 @@
-"""Fixtures for the embedded tests: the C codec built with gcc (plain and sanitized) and a driver client."""
+"""Fixtures for the embedded tests: the C codec built with gcc (plain and sanitized), a driver client,
+and LED-board mock processes."""
 
 from __future__ import annotations
 
+import selectors
 import shutil
+import signal
 import struct
 import subprocess
+import sys
 from collections.abc import Iterator
 from importlib.resources import files
 from pathlib import Path
@@ -169,3 +173,56 @@ def c_compile() -> Any:
     """build(out, sources, extra) for a test's own C program; SANITIZE is the sanitizer flag list."""
     build.SANITIZE = SANITIZE  # type: ignore[attr-defined]
     return build
+
+
+class Processes:
+    """Starts ``ferhal-mock led-board`` (or anything) as child processes and stops them all at the end."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen[str]] = []
+
+    def start(self, *args: str) -> tuple[subprocess.Popen[str], str]:
+        """A LED board with ``args``, and the first line it prints (its pty path, or its CAN address)."""
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "ferhal.firmware_mocks.cli", "led-board", *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        self.procs.append(proc)
+        return proc, self.first_line(proc)
+
+    @staticmethod
+    def first_line(proc: subprocess.Popen[str], timeout: float = 20.0) -> str:
+        """The process's first stdout line, or fail (and kill it) when none comes within ``timeout`` s."""
+        assert proc.stdout is not None
+        with selectors.DefaultSelector() as sel:
+            sel.register(proc.stdout, selectors.EVENT_READ)
+            ready = sel.select(timeout)
+        line = proc.stdout.readline().strip() if ready else ""
+        if not line:
+            proc.kill()
+            _, err = proc.communicate(timeout=10)
+            raise AssertionError(f"{proc.args[3:5]} printed no first line within {timeout:g} s: {err[-2000:]}")
+        return line
+
+    @staticmethod
+    def stop(proc: subprocess.Popen[Any], sig: int = signal.SIGTERM) -> int:
+        """Signal ``proc`` and return its exit status (killed, and so non-zero, after 10 s)."""
+        if proc.poll() is None:
+            proc.send_signal(sig)
+        try:
+            return proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            return proc.wait()
+
+    def stop_all(self) -> None:
+        for proc in self.procs:
+            self.stop(proc)
+
+
+@pytest.fixture
+def boards() -> Iterator[Processes]:
+    """Start LED-board mocks with ``boards.start(...)``; all are stopped after the test."""
+    procs = Processes()
+    yield procs
+    procs.stop_all()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import selectors
-import signal
 import subprocess
 import sys
 import time
@@ -15,38 +13,6 @@ from ferhal.protocol import Deframer, Encoding, ExpressionMessage, FrameMessage,
 from ferhal.protocol.can import CanConfig, CanLink
 
 from ferhal import Expression
-
-
-def _start(*args: str) -> tuple[subprocess.Popen[str], str]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "ferhal.firmware_mocks.cli", "led-board", *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    return proc, _first_line(proc)
-
-
-def _first_line(proc: subprocess.Popen[str], timeout: float = 20.0) -> str:
-    """The process's first stdout line, or fail (and kill it) when none comes within ``timeout`` seconds."""
-    assert proc.stdout is not None
-    with selectors.DefaultSelector() as sel:
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        ready = sel.select(timeout)
-    line = proc.stdout.readline().strip() if ready else ""
-    if not line:
-        proc.kill()
-        _, err = proc.communicate(timeout=10)
-        raise AssertionError(f"{proc.args[3:5]} printed no first line within {timeout:g} s: {err[-2000:]}")
-    return line
-
-
-def _stop(proc: subprocess.Popen[str]) -> int:
-    proc.send_signal(signal.SIGTERM)
-    try:
-        return proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        raise
 
 
 class PtyHost:
@@ -77,8 +43,8 @@ def expr(category: Expression, seq: int = 0) -> ExpressionMessage:
     return ExpressionMessage(category=category, source="esr9", seq=seq, stamp=1)
 
 
-def test_pty_board_shows_colours_and_counts_bad_frames() -> None:
-    proc, path = _start("--name", "board1", "--heartbeat", "0.2")
+def test_pty_board_shows_colours_and_counts_bad_frames(boards) -> None:
+    proc, path = boards.start("--name", "board1", "--heartbeat", "0.2")
     try:
         host = PtyHost(path)
         first = host.wait_status(lambda m: True)
@@ -99,7 +65,7 @@ def test_pty_board_shows_colours_and_counts_bad_frames() -> None:
         assert seqs == sorted(seqs)
         host.port.close()
     finally:
-        assert _stop(proc) == 0
+        assert boards.stop(proc) == 0
 
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import selectors
 import signal
 import subprocess
 import sys
@@ -18,38 +17,6 @@ from ferhal.protocol import ExpressionMessage, State, StatusMessage, frame
 import ferhal
 from ferhal import Expression
 from ferhal.link import CanDevice, LinkBridge, LinkRunner, SerialDevice
-
-
-def _start_board(*args: str) -> tuple[subprocess.Popen[str], str]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "ferhal.firmware_mocks.cli", "led-board", *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    return proc, _first_line(proc)
-
-
-def _first_line(proc: subprocess.Popen[str], timeout: float = 20.0) -> str:
-    """The process's first stdout line, or fail (and kill it) when none comes within ``timeout`` seconds."""
-    assert proc.stdout is not None
-    with selectors.DefaultSelector() as sel:
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        ready = sel.select(timeout)
-    line = proc.stdout.readline().strip() if ready else ""
-    if not line:
-        proc.kill()
-        _, err = proc.communicate(timeout=10)
-        raise AssertionError(f"{proc.args[3:5]} printed no first line within {timeout:g} s: {err[-2000:]}")
-    return line
-
-
-def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM) -> int:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        return proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        return proc.wait()
 
 
 class Recorder:
@@ -72,10 +39,10 @@ def expr(category: Expression, seq: int = 0) -> ExpressionMessage:
     return ExpressionMessage(category=category, source="esr9", seq=seq, stamp=1)
 
 
-def test_bridge_to_a_pty_board_survives_the_board_going_away(tmp_path: Path, wait_for) -> None:
+def test_bridge_to_a_pty_board_survives_the_board_going_away(tmp_path: Path, wait_for, boards) -> None:
     """Via a symlink (a stable device path, as udev gives), the board is killed and replaced."""
     link_path = tmp_path / "ttyBOARD"
-    board, pty = _start_board("--name", "board", "--heartbeat", "0.2")
+    board, pty = boards.start("--name", "board", "--heartbeat", "0.2")
     os.symlink(pty, link_path)
     rec = Recorder()
     bridge = LinkBridge("board", rec)
@@ -90,13 +57,13 @@ def test_bridge_to_a_pty_board_survives_the_board_going_away(tmp_path: Path, wai
         assert bridge.deliver(expr(Expression.SURPRISE))
         wait_for(lambda: any("showing surprise" in (m.detail or "") for m in rec.statuses()), what="surprise")
 
-        assert _stop(board, signal.SIGKILL) != 0  # the board vanishes without a goodbye
+        assert boards.stop(board, signal.SIGKILL) != 0  # the board vanishes without a goodbye
         wait_for(lambda: any(m.state is State.OFFLINE and "link lost" in (m.detail or "")
                              for m in rec.statuses()), what="offline status on behalf of the board")
         assert not bridge.deliver(expr(Expression.SAD))  # nobody to deliver to: counted
         assert bridge.counts["down_dropped"] >= 1
 
-        board, pty = _start_board("--name", "board", "--heartbeat", "0.2")
+        board, pty = boards.start("--name", "board", "--heartbeat", "0.2")
         os.unlink(link_path)
         os.symlink(pty, link_path)
         wait_for(lambda: runner.opens >= 2, what="reopen")
@@ -107,7 +74,7 @@ def test_bridge_to_a_pty_board_survives_the_board_going_away(tmp_path: Path, wai
     finally:
         stop.set()
         thread.join(timeout=10)
-        _stop(board)
+        boards.stop(board)
     assert not thread.is_alive()
 
 
@@ -170,9 +137,9 @@ def _start_link(log: Path, *args: str) -> subprocess.Popen[str]:
                                 text=True)
 
 
-def test_ferhal_link_end_to_end_over_a_broker(broker, closing, wait_for, tmp_path: Path) -> None:
+def test_ferhal_link_end_to_end_over_a_broker(broker, closing, wait_for, tmp_path: Path, boards) -> None:
     """ferhal-link as a process between a pty board and the broker; the test speaks only to the bus."""
-    board, pty = _start_board("--name", "led1", "--heartbeat", "0.3")
+    board, pty = boards.start("--name", "led1", "--heartbeat", "0.3")
     link = _start_link(tmp_path / "link.log", "--serial", pty, "--name", "led1", "--broker", broker.url, "-v")
     try:
         bus = closing(ferhal.connect(broker.url, node="e2e-test"))
@@ -184,7 +151,7 @@ def test_ferhal_link_end_to_end_over_a_broker(broker, closing, wait_for, tmp_pat
         link_status: list[StatusMessage] = []
         bus.subscribe("ferhal/status/led1-link", lambda _t, m: link_status.append(m))
         wait_for(lambda: any(m.state is State.ONLINE for m in link_status), what="the link's own status")
-        assert _stop(link) == 0
+        assert boards.stop(link) == 0
         wait_for(lambda: any(m.state is State.OFFLINE and "stopped" in (m.detail or "") for m in seen),
                  what="the board's offline status at link stop")
         # retained: a late subscriber still learns the board is offline
@@ -194,8 +161,8 @@ def test_ferhal_link_end_to_end_over_a_broker(broker, closing, wait_for, tmp_pat
         wait_for(lambda: got, what="retained status")
         assert got[-1].state is State.OFFLINE
     finally:
-        _stop(link)
-        _stop(board)
+        boards.stop(link)
+        boards.stop(board)
 
 
 def test_ferhal_link_refuses_bad_arguments() -> None:
@@ -207,7 +174,7 @@ def test_ferhal_link_refuses_bad_arguments() -> None:
     assert proc.returncode == 2  # argparse: --serial or --can-channel is required
 
 
-def test_ferhal_link_counts_bad_frames_and_routes_by_kind(broker, closing, wait_for, tmp_path: Path) -> None:
+def test_ferhal_link_counts_bad_frames_and_routes_by_kind(broker, closing, wait_for, tmp_path: Path, boards) -> None:
     """The test is the device (the master side of a pty): garbage and messages up, expressions down."""
     import tty
 
@@ -249,9 +216,9 @@ def test_ferhal_link_counts_bad_frames_and_routes_by_kind(broker, closing, wait_
             return down in received
 
         wait_for(device_got_it, what="expression delivered to the device")
-        assert _stop(link) == 0
+        assert boards.stop(link) == 0
     finally:
-        _stop(link)
+        boards.stop(link)
         os.close(master)
         os.close(slave)
 
