@@ -148,6 +148,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a broken entry point (e.g. the class it names does not exist)
         return fail(PROG, f"driver {pre.name!r} cannot be loaded: {type(exc).__name__}: {exc}")
     args = build_parser(plugin).parse_args(argv)
+    try:
+        plugin.check_args(args)  # what argparse cannot check alone (a port's scheme against the allow-list)
+    except ConfigError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 2
     setup_logging(args)
     topic = args.topic or plugin.default_topic
     node = args.node or f"{plugin.name}-driver"

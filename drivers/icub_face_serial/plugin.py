@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
+from collections.abc import Iterable
 from typing import Any, ClassVar
 
-from ferhal.drivers import Driver, DriverPlugin
+from ferhal.drivers import Driver, DriverPlugin, Option
+from ferhal.drivers.options import check_serial_port
 
 from .driver import open_icub_face
 
@@ -16,30 +17,22 @@ class IcubFacePlugin(DriverPlugin):
     name: ClassVar[str] = "icub"
     default_topic: ClassVar[str] = "ferhal/expressions/icub"
     summary: ClassVar[str] = "iCub face board (eyebrow/mouth LEDs, eyelids) on a serial port"
+    options: ClassVar[tuple[Option, ...]] = (
+        Option("port", "serial-port", required=True,
+               help="serial device or pyserial URL (/dev/ttyACM0, socket://host:port, rfc2217://host:port, loop://)"),
+        Option("emotions", "path", metavar="emotions.ini",
+               help="the robot's own emotions.ini (default: icub-main's current table)"),
+        Option("mapping", "path", metavar="FILE", help="TOML file overriding the category -> face mapping"),
+        Option("baud", "int", default=9600, min=50, max=4_000_000, help="line speed in baud"),
+        Option("eyelids", "bool", default=True, help="send eyelid (S) commands"),
+        Option("refresh", "float", above=0, max=86_400, metavar="SECONDS",
+               help="rewrite the whole face every SECONDS (default: only changes)"),
+    )
 
     @classmethod
-    def open(cls, **kwargs: Any) -> Driver:
-        """Open with ``port`` (required) and the options of :func:`open_icub_face`."""
+    def open(cls, allow_port_schemes: Iterable[str] = (), **kwargs: Any) -> Driver:
+        """Open with ``port`` (required; device paths, socket://, rfc2217://, loop:// unless
+        ``allow_port_schemes`` names more) and the options of :func:`open_icub_face`."""
+        if isinstance(kwargs.get("port"), str):
+            check_serial_port(kwargs["port"], allow_port_schemes)
         return open_icub_face(**kwargs)
-
-    @classmethod
-    def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
-        """--port (required), --emotions, --mapping, --baud, --eyelids/--no-eyelids, --refresh."""
-        g = parser.add_argument_group("icub face board")
-        g.add_argument("--port", required=True,
-                       help="serial device or pyserial URL (/dev/ttyACM0, socket://host:port, loop://)")
-        g.add_argument("--emotions", metavar="emotions.ini", default=None,
-                       help="the robot's own emotions.ini (default: icub-main's current table)")
-        g.add_argument("--mapping", metavar="FILE", default=None,
-                       help="TOML file overriding the category -> face mapping")
-        g.add_argument("--baud", type=int, default=9600, help="line speed (default 9600)")
-        g.add_argument("--eyelids", action=argparse.BooleanOptionalAction, default=True,
-                       help="send eyelid (S) commands (default: on)")
-        g.add_argument("--refresh", type=float, metavar="SECONDS", default=None,
-                       help="rewrite the whole face every SECONDS (default: only changes)")
-
-    @classmethod
-    def open_from_args(cls, args: argparse.Namespace) -> Driver:
-        """Open from parsed ``ferhal-drive icub`` options."""
-        return open_icub_face(port=args.port, emotions=args.emotions, mapping=args.mapping, baud=args.baud,
-                              eyelids=args.eyelids, refresh=args.refresh)

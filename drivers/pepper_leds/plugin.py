@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, ClassVar
 
-from ferhal.drivers import Driver, DriverPlugin
+from ferhal.drivers import Driver, DriverPlugin, Option
 from ferhal.errors import ConfigError
 
 from .core import DEFAULT_FADE, DEFAULT_GROUPS, DEFAULT_INTENSITY, LedConfig
@@ -33,6 +32,14 @@ class PepperLedsPlugin(DriverPlugin):
     name: ClassVar[str] = "pepper"
     default_topic: ClassVar[str] = "ferhal/expressions/pepper"
     summary: ClassVar[str] = "Pepper eye/shoulder LED colours over NAOqi ALLeds (tcp://<ip>:9559)"
+    options: ClassVar[tuple[Option, ...]] = (
+        Option("url", "str", required=True, help="the robot's NAOqi URL, tcp://<robot-ip>:9559"),
+        Option("groups", "strs", default=DEFAULT_GROUPS, min=1, max=32, metavar="GROUP",
+               help="ALLeds groups to colour"),
+        Option("palette", "path", metavar="FILE", help="TOML file with a [palette] table overriding category colours"),
+        Option("fade", "float", default=DEFAULT_FADE, min=0, max=3600, metavar="SECONDS", help="fade duration"),
+        Option("intensity", "float", default=DEFAULT_INTENSITY, min=0, max=1, help="scale of the colour channels"),
+    )
 
     @classmethod
     def open(
@@ -62,25 +69,6 @@ class PepperLedsPlugin(DriverPlugin):
             intensity=intensity,
         )
         return PepperLeds(url, config, **kwargs)
-
-    @classmethod
-    def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
-        """``--url`` (required), ``--groups``, ``--palette FILE``, ``--fade``, ``--intensity``."""
-        parser.add_argument("--url", required=True, help="the robot's NAOqi URL, tcp://<robot-ip>:9559")
-        parser.add_argument("--groups", nargs="+", metavar="GROUP", default=None,
-                            help=f"ALLeds groups to colour (default: {' '.join(DEFAULT_GROUPS)})")
-        parser.add_argument("--palette", metavar="FILE", default=None,
-                            help="TOML file with a [palette] table overriding category colours")
-        parser.add_argument("--fade", type=float, default=DEFAULT_FADE,
-                            help=f"fade duration in seconds (default {DEFAULT_FADE})")
-        parser.add_argument("--intensity", type=float, default=DEFAULT_INTENSITY,
-                            help="scale of the colour channels, 0..1 (default 1)")
-
-    @classmethod
-    def open_from_args(cls, args: argparse.Namespace) -> Driver:
-        """Open the driver from parsed ``ferhal-drive pepper`` options."""
-        return cls.open(url=args.url, groups=args.groups, palette=args.palette, fade=args.fade,
-                        intensity=args.intensity)
 
 
 __all__ = ["PepperLedsPlugin"]

@@ -7,7 +7,12 @@ as ``ferhal run`` itself, wherever the console scripts were installed.
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
+
+# Until the tool installs its own handlers, the runner's SIGINT (Ctrl-C) ends the child quietly,
+# as its SIGTERM does, instead of a KeyboardInterrupt traceback in the middle of an import.
+signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def main() -> int:

@@ -19,6 +19,7 @@ cycles of forwards are :class:`~ferhal.ConfigError` naming the file, the node an
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -32,6 +33,10 @@ _NAME_RE = re.compile(r"[a-z0-9_.\-]{1,32}")
 _VAR_RE = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
 _TOP_KEYS = {"broker", "vars", "nodes", "name", "description"}
 _NODE_KEYS = {"description", "host"}
+#: a topology file is a few KB; anything this big is a mistake (or an attack), not a deployment
+MAX_FILE_BYTES = 1 << 20
+#: tables and arrays nested deeper than this are refused (a real topology needs about 4)
+MAX_DEPTH = 16
 
 
 def _load_schema() -> dict[str, dict[str, dict[str, Any]]]:
@@ -108,9 +113,16 @@ def load_topology(path: str | Path, overrides: dict[str, str] | None = None) -> 
     """Read and validate a topology file; ``overrides`` are the ``--set name=value`` variables."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        with p.open("rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise ConfigError(f"cannot read topology {p}: {exc.strerror or exc}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ConfigError(f"{p}: larger than {MAX_FILE_BYTES >> 20} MiB: not a topology file")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     return parse_topology(text, str(p), overrides)
 
 
@@ -131,6 +143,9 @@ def parse_topology(text: str, path: str = "<topology>", overrides: dict[str, str
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays and tables recursively
+        raise ConfigError(f"{path}: tables or arrays nested too deeply (more than {MAX_DEPTH} levels)") from None
+    _check_depth(raw, path)
     unknown = set(raw) - _TOP_KEYS
     if unknown:
         raise ConfigError(f"{path}: unknown top-level key(s) {sorted(unknown)}; known: {sorted(_TOP_KEYS)}")
@@ -144,15 +159,41 @@ def parse_topology(text: str, path: str = "<topology>", overrides: dict[str, str
     nodes: dict[str, Node] = {}
     for name, body in nodes_raw.items():
         nodes[name] = _node(name, body, variables, path)
+    broker = _substitute(broker, variables, f"{path}: broker")
+    check_broker_url(broker, f"{path}: broker")
     topo = Topology(
         path=path,
         name=str(raw.get("name", Path(path).stem)),
-        broker=_substitute(broker, variables, f"{path}: broker"),
+        broker=broker,
         variables=variables,
         nodes=nodes,
     )
     _check_forward_cycles(topo)
     return topo
+
+
+def _check_depth(value: Any, path: str) -> None:
+    """Refuse tables and arrays nested more than MAX_DEPTH levels (checked without recursion)."""
+    stack = [(value, 0)]
+    while stack:
+        v, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ConfigError(f"{path}: tables or arrays nested too deeply (more than {MAX_DEPTH} levels)")
+        if isinstance(v, dict):
+            stack.extend((x, depth + 1) for x in v.values())
+        elif isinstance(v, list):
+            stack.extend((x, depth + 1) for x in v)
+
+
+def check_broker_url(url: str, where: str) -> str:
+    """A broker URL as the bus client accepts it (mqtt:// or mqtts://); a ConfigError naming ``where``."""
+    from ferhal.bus.url import parse_url
+
+    try:
+        parse_url(url)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return url
 
 
 def _variables(declared: Any, overrides: dict[str, str], path: str) -> dict[str, str]:
@@ -263,9 +304,11 @@ def _typed(v: Any, fspec: dict[str, Any], where: str) -> Any:
         ok = isinstance(v, dict)
     else:  # pragma: no cover - schema.toml is ours
         raise AssertionError(f"unknown schema type {t}")
+    if ok and t in ("int", "float"):
+        ok = _in_range(v, fspec)
     if not ok:
         rule = {"size": "[width, height] with 1..16384 each", "topics": "a topic or a list of topics",
-                "table": "a table"}.get(t, f"a {t}")
+                "table": "a table", "float": "a finite number"}.get(t, f"a {t}") + _range_rule(fspec)
         raise ConfigError(f"{where} = {v!r}: must be {rule}")
     choices = fspec.get("choices")
     if choices is not None and v not in choices:
@@ -273,7 +316,21 @@ def _typed(v: Any, fspec: dict[str, Any], where: str) -> Any:
     mqtt = fspec.get("mqtt")
     if mqtt is not None:
         _check_topics(v, mqtt, fspec, where)
+    if fspec.get("url") == "mqtt" and v != "":
+        check_broker_url(v, where)
     return v
+
+
+def _in_range(v: float, fspec: dict[str, Any]) -> bool:
+    if isinstance(v, float) and not math.isfinite(v):
+        return False
+    lo, hi, above = fspec.get("min"), fspec.get("max"), fspec.get("above")
+    return (lo is None or v >= lo) and (hi is None or v <= hi) and (above is None or v > above)
+
+
+def _range_rule(fspec: dict[str, Any]) -> str:
+    parts = [f"{op} {fspec[k]:g}" for k, op in (("above", ">"), ("min", ">="), ("max", "<=")) if k in fspec]
+    return (" " + " and ".join(parts)) if parts else ""
 
 
 def _check_topics(v: Any, mqtt: str, fspec: dict[str, Any], where: str) -> None:

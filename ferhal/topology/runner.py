@@ -3,15 +3,17 @@
 ``ferhal run FILE --node NAME`` builds a :class:`NodeRunner` from the validated topology. Brokers
 and mock devices start first (and are waited for), then the in-process parts (forwards, the
 mirrored manager) on the node's own bus connection, then cameras, FER runners and drivers as
-child processes of the same Python. A child that dies is restarted with backoff; the node's
-status on ``ferhal/status/<node>`` says what is running and what failed.
+child processes of the same Python. A child that exits 1 (a runtime failure) is restarted with
+backoff; one that exits 2 (a usage or configuration error) is reported once and stops the node
+with exit 2. The node's status on ``ferhal/status/<node>`` says what is running and what failed.
+Stopping goes the other way: tools first, then mocks, then the broker.
 """
 
 from __future__ import annotations
 
 import logging
 import os
-import shlex
+import signal
 import socket
 import subprocess
 import sys
@@ -25,6 +27,7 @@ from ferhal.errors import ConfigError
 from ferhal.protocol import State
 
 from .model import Component, Node, Topology
+from .text import escape, shell_join
 
 log = logging.getLogger(__name__)
 
@@ -36,8 +39,20 @@ ENTRY = {
     "fer": "ferhal.fer.node:main",
     "driver": "ferhal.drive:main",
 }
+#: component kind -> the console script a user would type for the same tool (pyproject.toml)
+SCRIPT = {
+    "broker": "ferhal-broker",
+    "mock": "ferhal-mock",
+    "camera": "ferhal-cam",
+    "fer": "ferhal-fer",
+    "driver": "ferhal-drive",
+}
 #: start order: what others depend on comes first
 ORDER = ("broker", "mock", "forward", "manager", "camera", "fer", "driver")
+#: stop order, in stages: what uses a service stops before the service
+STOP_STAGES = (("driver", "fer", "camera"), ("mock",), ("broker",))
+#: exit status of a usage or configuration error: never restarted (DECISIONS, "Processes, exits, waiting")
+EXIT_CONFIG = 2
 
 
 def _child_node(node: str, comp: Component) -> str:
@@ -45,50 +60,64 @@ def _child_node(node: str, comp: Component) -> str:
     return base[:32]
 
 
-def _flag_args(options: dict[str, Any]) -> list[str]:
-    """Driver options as command-line flags: ``port = "x"`` -> ``--port x``; lists repeat values."""
-    out: list[str] = []
-    for key, value in options.items():
-        flag = "--" + key.replace("_", "-")
-        if isinstance(value, bool):
-            out.append(flag if value else "--no-" + key.replace("_", "-"))
-        elif isinstance(value, list):
-            out += [flag, *[str(v) for v in value]]
-        elif value is not None:
-            out += [flag, str(value)]
-    return out
+def child_args(comp: Component, broker: str, node: str, quiet: bool,
+               allow_port_schemes: tuple[str, ...] = ()) -> list[str]:
+    """The command-line arguments of the tool that runs ``comp``.
 
-
-def child_args(comp: Component, broker: str, node: str, quiet: bool) -> list[str]:
-    """The command-line arguments of the tool that runs ``comp``."""
+    Every value from the file is joined to its flag (``--model=X``) and positional arguments come
+    after ``--``, so no value can be read as another flag. A driver's options are checked against
+    its plugin's declared options first (:meth:`~ferhal.drivers.DriverPlugin.check_options`).
+    """
     o = comp.options
     q = ["-q"] if quiet else []
     if comp.kind == "broker":
-        args = ["--host", o["host"], "--port", str(o["port"])]
-        return args + (["--config", o["config"]] if o["config"] else []) + q
-    if comp.kind == "mock":
+        args = [f"--host={o['host']}", f"--port={o['port']}"]
+        return args + ([f"--config={o['config']}"] if o["config"] else []) + q
+    if comp.kind == "mock":  # the device is a subcommand from a fixed list (schema.toml), never a file value
         args = [o["device"]]
         if o["device"] == "icub-face":
-            args += ["--link", o["link"] or f"/tmp/ferhal-{node}-icub-face"]
+            args += [f"--link={o['link'] or f'/tmp/ferhal-{node}-icub-face'}"]
         else:
-            args += ["--port", str(o["port"])]
-        return args + (["--png-dir", o["png_dir"]] if o["png_dir"] else []) + q
+            args += [f"--port={o['port']}"]
+        return args + ([f"--png-dir={o['png_dir']}"] if o["png_dir"] else []) + q
     if comp.kind == "camera":
         size = f"{o['size'][0]}x{o['size'][1]}" if o["size"] else "native"
-        args = [o["source"], "--broker", broker, "--camera", o["name"],
-                "--topic", o["topic"] or f"ferhal/frames/{o['name']}", "--fps", f"{o['fps']:g}",
-                "--size", size, "--encoding", o["format"], "--quality", str(o["quality"]),
-                "--node", _child_node(node, comp)]
-        return args + (["--loop"] if o["loop"] else []) + q
+        args = [f"--broker={broker}", f"--camera={o['name']}",
+                f"--topic={o['topic'] or 'ferhal/frames/' + o['name']}", f"--fps={o['fps']:g}",
+                f"--size={size}", f"--encoding={o['format']}", f"--quality={o['quality']}",
+                f"--node={_child_node(node, comp)}"]
+        return args + (["--loop"] if o["loop"] else []) + q + ["--", o["source"]]
     if comp.kind == "fer":
-        return ["--broker", broker, "--model", o["model"], "--input", o["input"], "--output", o["output"],
-                "--threads", str(o["threads"]), "--node", _child_node(node, comp)] + q
+        return [f"--broker={broker}", f"--model={o['model']}", f"--input={o['input']}", f"--output={o['output']}",
+                f"--threads={o['threads']}", f"--node={_child_node(node, comp)}"] + q
     if comp.kind == "driver":
-        args = [o["driver"], "--broker", broker, "--node", _child_node(node, comp)]
+        plugin = driver_plugin(comp)
+        args = [f"--broker={broker}", f"--node={_child_node(node, comp)}"]
         if o["topic"]:
-            args += ["--topic", o["topic"]]
-        return args + _flag_args(o["options"] or {}) + q
+            args += [f"--topic={o['topic']}"]
+        options = plugin.option_args(o["options"] or {}, allow_port_schemes)
+        return args + options + q + ["--", o["driver"]]
     raise ConfigError(f"{comp.label}: {comp.kind} does not run as a child process")
+
+
+def driver_plugin(comp: Component) -> Any:
+    """The plugin class of a driver component: its name checked against the installed entry points."""
+    from ferhal.drivers import available_drivers, load_plugin
+
+    name = comp["driver"]
+    if name not in available_drivers():
+        known = ", ".join(sorted(available_drivers())) or "none"
+        raise ConfigError(f"{comp.label}: driver = {name!r}: no such driver installed; the drivers are {known}")
+    try:
+        return load_plugin(name)
+    except Exception as exc:  # a broken entry point: the name is there, the class is not
+        raise ConfigError(f"{comp.label}: driver = {name!r} cannot be loaded: {exc}") from None
+
+
+def check_driver(comp: Component, allow_port_schemes: tuple[str, ...] = ()) -> None:
+    """A driver component's name and options, checked as its plugin declares them (ConfigError otherwise)."""
+    plugin = driver_plugin(comp)
+    plugin.check_options(comp["options"] or {}, allow_port_schemes, where=f"{comp.label}: options")
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
@@ -111,6 +140,43 @@ def accepts(host: str, port: int) -> bool:
         return False
 
 
+def listens(pid: int, port: int) -> bool | None:
+    """True if process ``pid`` holds a listening TCP socket on ``port``; None where /proc cannot tell.
+
+    A broker child is ready when *it* listens: a connection test alone would take a foreign
+    listener on the same port (another broker) for ours and attach the whole node to it.
+    """
+    tables = [Path("/proc/net/tcp"), Path("/proc/net/tcp6")]
+    if not tables[0].exists():
+        return None
+    inodes: set[str] = set()
+    for table in tables:
+        try:
+            rows = table.read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            f = row.split()
+            if len(f) > 9 and f[3] == "0A" and int(f[1].rsplit(":", 1)[1], 16) == port:  # 0A: LISTEN
+                inodes.add(f[9])
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return False
+    for fd in fds:
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:[") and target[8:-1] in inodes:
+            return True
+    return False
+
+
+class ChildConfigError(ConfigError):
+    """A child exited with a usage or configuration error (exit 2): it is not restarted."""
+
+
 @dataclass
 class Child:
     """One supervised child process."""
@@ -129,37 +195,60 @@ class Child:
         return self.comp.label
 
 
+def _fatal(child: Child, rc: int, node: str) -> str:
+    return (f"{child.label} ({SCRIPT[child.comp.kind]}) exited with {rc}, a usage or configuration error "
+            f"(its own message is above): not restarted; stopping node {node}")
+
+
 class NodeRunner:
     """Starts, watches and stops everything one node of a topology runs."""
 
-    def __init__(self, topology: Topology, node: str, *, quiet: bool = False, ready_timeout: float = 30.0) -> None:
+    def __init__(self, topology: Topology, node: str, *, quiet: bool = False, ready_timeout: float = 30.0,
+                 allow_port_schemes: tuple[str, ...] = ()) -> None:
         self.topology = topology
         self.node: Node = topology.node(node)
         self.quiet = quiet
         self.ready_timeout = ready_timeout
+        self.allow_port_schemes = tuple(allow_port_schemes)
         self.children: list[Child] = []
         self.services: list[Any] = []
         self.threads: list[threading.Thread] = []
         self.stop_event = threading.Event()
+        #: the signal children are stopped with: the one the runner got (SIGINT for Ctrl-C), else SIGTERM
+        self.stop_signal: int = signal.SIGTERM
+        #: why the node stopped on its own (a child's configuration error); "" otherwise
+        self.fatal = ""
         self.bus: Any = None
         self._extra_buses: list[Any] = []
+        self.check()
+
+    def check(self) -> None:
+        """What cannot be checked from the file alone: driver names and options against the installed plugins."""
+        for comp in self.node.of_kind("driver"):
+            check_driver(comp, self.allow_port_schemes)
+
+    def _args(self, comp: Component) -> list[str]:
+        return child_args(comp, self.topology.broker, self.node.name, self.quiet, self.allow_port_schemes)
 
     # -- the plan ---------------------------------------------------------------------------
 
     def plan(self) -> list[str]:
-        """One line per component, in start order: what would run, with its command line."""
+        """One line per component, in start order: what would run, as a command line a user can paste."""
+        from ferhal.bus.url import _redacted
+
         lines = []
         for kind in ORDER:
             for comp in self.node.of_kind(kind):
                 if kind in ENTRY:
-                    args = child_args(comp, self.topology.broker, self.node.name, self.quiet)
-                    lines.append(f"{comp.label}: {ENTRY[kind]} {shlex.join(args)}")
+                    args = [str(_redacted(a)) if a.startswith("--broker=") else a for a in self._args(comp)]
+                    lines.append(f"{comp.label}: {shell_join([SCRIPT[kind], *args])}")
                 elif kind == "forward":
-                    lines.append(f"{comp.label}: {comp['from']} -> {', '.join(comp['to'])}"
-                                 + (f" on {comp['broker']}" if comp["broker"] else ""))
+                    to = _redacted(comp["broker"]) if comp["broker"] else ""
+                    lines.append(escape(f"{comp.label}: {comp['from']} -> {', '.join(comp['to'])}"
+                                        + (f" on {to}" if to else "")))
                 else:
-                    lines.append(f"{comp.label}: {comp['input']} -> {', '.join(comp['outputs'])}"
-                                 f" (mirrored, publisher {comp['publisher'] or self.node.name})")
+                    lines.append(escape(f"{comp.label}: {comp['input']} -> {', '.join(comp['outputs'])}"
+                                        f" (mirrored, publisher {comp['publisher'] or self.node.name})"))
         return lines
 
     # -- starting ---------------------------------------------------------------------------
@@ -167,7 +256,7 @@ class NodeRunner:
     def _spawn(self, child: Child) -> None:
         # -P: never put the working directory on sys.path (a checkout's ferhal/ folder is not the package)
         cmd = [sys.executable, "-P", "-m", "ferhal.topology.launch", ENTRY[child.comp.kind], *child.argv]
-        log.debug("starting %s: %s", child.label, shlex.join(cmd))
+        log.debug("starting %s: %s", child.label, shell_join([SCRIPT[child.comp.kind], *child.argv]))
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         child.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, env=env, start_new_session=True,
                                       preexec_fn=_die_with_parent if sys.platform == "linux" else None)
@@ -176,18 +265,27 @@ class NodeRunner:
     def _wait_ready(self, child: Child) -> None:
         o = child.comp.options
         deadline = time.monotonic() + self.ready_timeout
+        proc = child.proc
+        assert proc is not None
         if child.comp.kind == "broker" or (child.comp.kind == "mock" and o["device"] == "pepper" and o["port"]):
             host = o.get("host") or "127.0.0.1"
             host = "127.0.0.1" if host in ("0.0.0.0", "") else host
-            ready = lambda: accepts(host, int(o["port"]))  # noqa: E731
+            port = int(o["port"])
+
+            def ready() -> bool:
+                own = listens(proc.pid, port)
+                return accepts(host, port) if own is None else own
         elif child.comp.kind == "mock" and o["device"] == "icub-face":
             link = Path(o["link"] or f"/tmp/ferhal-{self.node.name}-icub-face")
             ready = link.exists
         else:
             return
         while not ready():
-            if child.proc is not None and child.proc.poll() is not None:
-                raise ConfigError(f"{child.label} exited with {child.proc.returncode} before it was ready")
+            rc = proc.poll()
+            if rc == EXIT_CONFIG:
+                raise ChildConfigError(_fatal(child, rc, self.node.name))
+            if rc is not None:
+                raise ConfigError(f"{child.label} exited with {rc} before it was ready")
             if time.monotonic() > deadline:
                 raise ConfigError(f"{child.label} was not ready within {self.ready_timeout:g} s")
             time.sleep(0.05)
@@ -198,7 +296,7 @@ class NodeRunner:
 
         for kind in ("broker", "mock"):
             for comp in self.node.of_kind(kind):
-                child = Child(comp, child_args(comp, self.topology.broker, self.node.name, self.quiet))
+                child = Child(comp, self._args(comp))
                 self.children.append(child)
                 self._spawn(child)
                 self._wait_ready(child)
@@ -208,7 +306,7 @@ class NodeRunner:
         self._start_managers()
         for kind in ("camera", "fer", "driver"):
             for comp in self.node.of_kind(kind):
-                child = Child(comp, child_args(comp, self.topology.broker, self.node.name, self.quiet))
+                child = Child(comp, self._args(comp))
                 self.children.append(child)
                 self._spawn(child)
         self._report()
@@ -251,10 +349,14 @@ class NodeRunner:
         detail = (f"{running} process(es), {len(self.services)} in-process part(s)"
                   + (f"; {problem}" if problem else ""))
         if self.bus is not None:
-            self.bus.set_status(State.FAULT if problem else State.ONLINE, detail[:256])
+            self.bus.set_status(State.FAULT if problem else State.ONLINE, escape(detail)[:256])
 
     def poll(self) -> None:
-        """Restart children that died (with backoff); called periodically by :meth:`run`."""
+        """Restart children that failed (exit 1, with backoff); stop the node when one exits 2.
+
+        Called periodically by :meth:`run`. A usage or configuration error does not go away by
+        trying again, so it is reported once (:attr:`fatal`) and the node stops.
+        """
         now = time.monotonic()
         for child in self.children:
             if child.proc is None:
@@ -269,6 +371,11 @@ class NodeRunner:
                     child.backoff = 1.0
                 continue
             child.exit_codes.append(rc)
+            if rc == EXIT_CONFIG:
+                self.fatal = _fatal(child, rc, self.node.name)
+                self._report(f"{child.label} exited with {rc} (configuration error)")
+                self.stop_event.set()
+                return
             child.proc = None
             child.restarts += 1
             child.next_start = now + child.backoff
@@ -278,9 +385,16 @@ class NodeRunner:
             self._report(problem)
 
     def run(self, seconds: float | None = None) -> int:
-        """Start, supervise until stopped (or for ``seconds``), then stop; 0 on a clean stop."""
+        """Start, supervise until stopped (or for ``seconds``), then stop.
+
+        0 on a clean stop; 2 when a child exited with a configuration error (:attr:`fatal` says which).
+        """
         try:
             self.start()
+        except ChildConfigError as exc:
+            self.fatal = str(exc)
+            self.stop()
+            return EXIT_CONFIG
         except Exception:
             self.stop()
             raise
@@ -290,19 +404,39 @@ class NodeRunner:
             if end is not None and time.monotonic() >= end:
                 break
         self.stop()
-        return 0
+        return EXIT_CONFIG if self.fatal else 0
 
     # -- stopping ---------------------------------------------------------------------------
 
+    def _stop_children(self, kinds: tuple[str, ...]) -> None:
+        """Stop the children of these kinds (``stop_signal``, then SIGKILL after 5 s) and wait for them."""
+        group = [c for c in reversed(self.children) if c.comp.kind in kinds and c.proc is not None]
+        for child in group:
+            if child.proc is not None and child.proc.poll() is None:
+                child.proc.send_signal(self.stop_signal)
+        deadline = time.monotonic() + 5
+        for child in group:
+            assert child.proc is not None
+            try:
+                child.proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop on %s; killing it", child.label, signal.Signals(self.stop_signal).name)
+                child.proc.kill()
+                child.proc.wait(timeout=5)
+
     def stop(self) -> None:
-        """Stop everything: in-process parts, then children (SIGTERM, then SIGKILL after 5 s)."""
+        """Stop everything, users before what they use: in-process parts and tools, then mocks, then the broker.
+
+        So a clean stop logs no "lost" warnings: no driver sees its device or broker vanish first.
+        """
         self.stop_event.set()
         for svc in self.services:
             if hasattr(svc, "stop"):
                 svc.stop()
         for t in self.threads:
             t.join(timeout=2)
-        # our own bus goes before the children: one of them may be the broker
+        self._stop_children(STOP_STAGES[0])
+        # our own bus goes after the tools and before the broker
         if self.bus is not None:
             try:
                 self.bus.set_status(State.OFFLINE, "stopped")
@@ -313,16 +447,5 @@ class NodeRunner:
         for b in self._extra_buses:
             b.close()
         self._extra_buses.clear()
-        for child in reversed(self.children):
-            if child.proc is not None and child.proc.poll() is None:
-                child.proc.terminate()
-        deadline = time.monotonic() + 5
-        for child in reversed(self.children):
-            if child.proc is None:
-                continue
-            try:
-                child.proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop on SIGTERM; killing it", child.label)
-                child.proc.kill()
-                child.proc.wait(timeout=5)
+        for stage in STOP_STAGES[1:]:
+            self._stop_children(stage)

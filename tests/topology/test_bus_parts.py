@@ -6,10 +6,10 @@ import threading
 
 import cv2
 import numpy as np
-from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage
 
 import ferhal
 from ferhal import Expression
+from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage
 from ferhal.topology.forward import Forward, RateLimit, transform_frame
 from ferhal.topology.manager import ExpressionManager
 from ferhal.topology.mirror import Mirror, mirrored
@@ -119,6 +119,7 @@ def test_manager_smooths_and_mirrors(broker, closing, wait_for) -> None:
 
 def test_transform_frame_raw_inputs_and_refused_targets() -> None:
     import pytest
+
     from ferhal.protocol import ProtocolError
 
     rgb = FrameMessage(width=4, height=2, encoding=Encoding.RGB8, data=bytes([255, 0, 0] * 8), source="cam", stamp=1)
