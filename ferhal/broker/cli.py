@@ -4,15 +4,21 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import errno
 import getpass
 import logging
 import signal
 import ssl
 import sys
+import time
 
 from ferhal.errors import ConfigError, FerhalError
 
 log = logging.getLogger("ferhal.broker")
+
+#: how long a taken port is retried (a crashed broker's socket may linger a moment), then exit 2
+BIND_RETRY_S = 5.0
+BIND_RETRY_EVERY_S = 0.25
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -64,7 +70,11 @@ async def _serve(broker: object) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    await broker.start()
+    try:
+        await broker.start()
+    except OSError:
+        await broker.stop()  # a listener that did bind (plain, when TLS failed) lets go before a retry
+        raise
     await stop.wait()
     log.info("stopping")
     await broker.stop()
@@ -100,17 +110,30 @@ def main(argv: list[str] | None = None) -> int:
         uvloop.install()
     except ImportError:
         pass
-    try:
-        asyncio.run(_serve(broker))
-    except ssl.SSLError as exc:
-        print(f"ferhal-broker: TLS certificate/key not usable: {exc}", file=sys.stderr)
-        return 1
-    except OSError as exc:
-        print(f"ferhal-broker: cannot listen on {cfg.host}:{cfg.port}: {exc.strerror or exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        pass
-    return 0
+    deadline = time.monotonic() + BIND_RETRY_S
+    while True:
+        try:
+            asyncio.run(_serve(broker))
+        except ssl.SSLError as exc:
+            print(f"ferhal-broker: TLS certificate/key not usable: {exc}", file=sys.stderr)
+            return 1
+        except OSError as exc:
+            if exc.errno != errno.EADDRINUSE:
+                print(f"ferhal-broker: cannot listen on {cfg.host}:{cfg.port}: {exc.strerror or exc}", file=sys.stderr)
+                return 1
+            if time.monotonic() < deadline:
+                log.debug("port taken, retrying: %s", exc)
+                time.sleep(BIND_RETRY_EVERY_S)
+                broker = Broker(cfg)
+                continue
+            ports = [str(p) for p in ([cfg.port] if cfg.plain else []) + ([cfg.tls_port] if cfg.tls_enabled else [])]
+            print(f"ferhal-broker: cannot listen on {cfg.host}:{' or '.join(ports)}: address already in use "
+                  f"(tried for {BIND_RETRY_S:g} s); another broker or program holds the port: stop it, "
+                  "or choose another port with --port", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            pass
+        return 0
 
 
 if __name__ == "__main__":
