@@ -7,7 +7,7 @@ import logging
 import signal
 import sys
 
-from ferhal.errors import FerhalError
+from ferhal.errors import ConfigError, FerhalError
 
 from .model import check_broker_url, load_topology, parse_set_options
 from .text import EscapingFormatter, escape
@@ -51,6 +51,9 @@ def main(argv: list[str]) -> int:
 
     try:
         from ferhal.drivers.options import check_scheme_name
+
+        if args.seconds is not None and not 0 < args.seconds < float("inf"):
+            raise ConfigError(f"--seconds {args.seconds}: must be a finite number of seconds > 0")
 
         schemes = tuple(check_scheme_name(s) for s in args.allow_port_scheme)
         topo = load_topology(args.topology, parse_set_options(args.set))

@@ -247,7 +247,8 @@ class NodeRunner:
                     lines.append(escape(f"{comp.label}: {comp['from']} -> {', '.join(comp['to'])}"
                                         + (f" on {to}" if to else "")))
                 else:
-                    lines.append(escape(f"{comp.label}: {comp['input']} -> {', '.join(comp['outputs'])}"
+                    outputs = ", ".join(comp["outputs"]) or "(no outputs)"
+                    lines.append(escape(f"{comp.label}: {comp['input']} -> {outputs}"
                                         f" (mirrored, publisher {comp['publisher'] or self.node.name})"))
         return lines
 

@@ -154,3 +154,19 @@ def test_nesting_that_parses_is_still_bounded(tmp_path: Path) -> None:
     # 100 levels: tomllib parses it, the runner refuses it before walking it
     text = DRIVER.replace('port = "/dev/ttyACM0"', 'port = "/dev/ttyACM0", mapping = ' + "[" * 100 + "]" * 100)
     one_line_error(run(tmp_path, text), "nested too deeply")
+
+
+def test_checks_hold_without_dry_run_too(tmp_path: Path) -> None:
+    # the supervisor checks the same before it starts anything (no broker runs here: nothing may start)
+    for text in (DRIVER.replace('"icub"', '"icubb"'),
+                 DRIVER.replace('port = "/dev/ttyACM0"', 'port = "/dev/ttyACM0", broker = "mqtt://203.0.113.5"')):
+        f = tmp_path / "t.toml"
+        f.write_text(text)
+        r = subprocess.run([sys.executable, "-m", "ferhal.cli", "run", str(f), "--node", "a"],
+                           capture_output=True, text=True, timeout=60)
+        one_line_error(r, "a/driver#1")
+
+
+@pytest.mark.parametrize("seconds", ["nan", "-1", "0", "inf"])
+def test_seconds_must_be_positive_and_finite(tmp_path: Path, seconds: str) -> None:
+    one_line_error(run(tmp_path, CAMERA, "--seconds", seconds), "--seconds")

@@ -159,3 +159,29 @@ def test_clean_stop_order_and_ctrl_c(tmp_path: Path, wait_for, free_port) -> Non
 
     # drivers before mocks before the broker
     assert where("ferhal.drive INFO: stopped:") < where("stopped after") < where("ferhal.broker INFO stopping"), text
+
+
+def test_run_stops_the_node_and_returns_2_when_a_child_exits_2(tmp_path: Path) -> None:
+    runner = _runner(tmp_path)
+    comp = runner.node.of_kind("camera")[0]
+    fine = Child(comp, [], proc=subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"]),
+                 started=time.monotonic())
+    bad = Child(comp, [], proc=_exited(2), started=time.monotonic())
+    runner.start = lambda: runner.children.extend([fine, bad])  # type: ignore[method-assign]
+    assert runner.run(seconds=30) == 2
+    assert "exited with 2" in runner.fatal and bad.restarts == 0
+    assert fine.proc is not None and fine.proc.returncode == -signal.SIGTERM  # the others were stopped
+
+
+def test_runner_log_lines_escape_control_characters(tmp_path: Path, free_port) -> None:
+    port = free_port()
+    toml = tmp_path / "t.toml"
+    toml.write_text(f'broker = "mqtt://127.0.0.1:{port}"\n[nodes.a]\n[[nodes.a.broker]]\nport = {port}\n'
+                    '[[nodes.a.forward]]\nfrom = "x/\\u001b[2J\\r\\u009bfake"\nto = "y/z"\n', encoding="utf-8")
+    log = tmp_path / "run.log"
+    rc = finish(ferhal_run(toml, "--seconds", "2", log=log))
+    text = log.read_bytes().decode("utf-8")
+    assert rc == 0, text
+    assert "\x1b" not in text and "\r" not in text and "\x9b" not in text
+    line = next(x for x in text.split("\n") if "a/forward#1:" in x)
+    assert "x/\\x1b[2J\\r\\x9bfake -> y/z" in line
