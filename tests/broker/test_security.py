@@ -224,10 +224,10 @@ def test_bad_config_exits_with_one_line(tmp_path: Path, text: str, rule: str) ->
     assert rule in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
-def test_port_in_use_exits_nonzero(ferhal_factory) -> None:
+def test_port_in_use_exits_2_after_retrying(ferhal_factory) -> None:
     b = ferhal_factory()
     r = subprocess.run(broker_command() + ["--port", str(b.port)], capture_output=True, text=True, timeout=DEADLINE)
-    assert r.returncode == 1 and "cannot listen" in r.stderr
+    assert r.returncode == 2 and "cannot listen" in r.stderr  # a config error (DECISIONS), after 5 s of retries
 
 
 def test_sigterm_stops_cleanly(ferhal_factory) -> None:
