@@ -29,8 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true", help="check everything, print what would run, then exit")
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds (default: run until "
                    "SIGINT/SIGTERM)")
-    p.add_argument("-v", "--verbose", action="store_true")
-    p.add_argument("-q", "--quiet", action="store_true")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging (default: info)")
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only, for the children too")
     return p
 
 
@@ -66,7 +66,8 @@ def main(argv: list[str]) -> int:
             from ferhal.bus.url import _redacted
 
             print(escape(f"{topo.path}: node {args.node} ({runner.node.description or 'no description'})"))
-            print(escape(f"broker {_redacted(topo.broker)}; variables {topo.variables}"))
+            shown = {k: _redacted(v) for k, v in topo.variables.items()}  # no passwords in a printed plan
+            print(escape(f"broker {_redacted(topo.broker)}; variables {shown}"))
             for line in runner.plan():
                 print("  " + line)
             return 0

@@ -170,3 +170,10 @@ def test_checks_hold_without_dry_run_too(tmp_path: Path) -> None:
 @pytest.mark.parametrize("seconds", ["nan", "-1", "0", "inf"])
 def test_seconds_must_be_positive_and_finite(tmp_path: Path, seconds: str) -> None:
     one_line_error(run(tmp_path, CAMERA, "--seconds", seconds), "--seconds")
+
+
+def test_plan_hides_broker_passwords(tmp_path: Path) -> None:
+    text = 'broker = "${broker}"\n[vars]\nbroker = "mqtt://127.0.0.1:1883"\n' + DRIVER.split("\n", 1)[1]
+    r = run(tmp_path, text, "--set", "broker=mqtt://lab:s3cret@127.0.0.1:1883")
+    assert r.returncode == 0, r.stderr
+    assert "s3cret" not in r.stdout and "mqtt://lab:***@127.0.0.1:1883" in r.stdout
