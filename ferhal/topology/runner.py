@@ -53,6 +53,8 @@ ORDER = ("broker", "mock", "forward", "manager", "camera", "fer", "driver")
 STOP_STAGES = (("driver", "fer", "camera"), ("mock",), ("broker",))
 #: exit status of a usage or configuration error: never restarted (DECISIONS, "Processes, exits, waiting")
 EXIT_CONFIG = 2
+#: a child's output is relayed in pieces of at most this many bytes (a longer line is split, never buffered whole)
+MAX_LINE = 16384
 
 
 def _child_node(node: str, comp: Component) -> str:
@@ -189,10 +191,29 @@ class Child:
     backoff: float = 1.0
     next_start: float = 0.0
     exit_codes: list[int] = field(default_factory=list)
+    relays: list[threading.Thread] = field(default_factory=list)
 
     @property
     def label(self) -> str:
         return self.comp.label
+
+
+def _relay(stream: Any, out: Any) -> None:
+    """Copy a child's output to ``out`` line by line with non-printable characters escaped.
+
+    The children print what a topology file gave them (ports, topics, sources); relayed this way a
+    value with an escape sequence or a carriage return cannot rewrite the runner's terminal.
+    """
+    try:
+        for raw in iter(lambda: stream.readline(MAX_LINE), b""):
+            text = escape(raw.decode("utf-8", "backslashreplace").removesuffix("\n"))
+            try:
+                out.write(text + "\n")
+                out.flush()
+            except (OSError, ValueError):  # our own stream is gone: keep draining, so the child never blocks
+                pass
+    finally:
+        stream.close()
 
 
 def _fatal(child: Child, rc: int, node: str) -> str:
@@ -259,9 +280,17 @@ class NodeRunner:
         cmd = [sys.executable, "-P", "-m", "ferhal.topology.launch", ENTRY[child.comp.kind], *child.argv]
         log.debug("starting %s: %s", child.label, shell_join([SCRIPT[child.comp.kind], *child.argv]))
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        child.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, env=env, start_new_session=True,
+        child.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                      env=env, start_new_session=True,
                                       preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         child.started = time.monotonic()
+        child.relays = [
+            threading.Thread(target=_relay, args=(stream, out), name=f"{child.label} {name}", daemon=True)
+            for stream, out, name in ((child.proc.stdout, sys.stdout, "stdout"), (child.proc.stderr, sys.stderr,
+                                                                                   "stderr"))
+        ]
+        for t in child.relays:
+            t.start()
 
     def _wait_ready(self, child: Child) -> None:
         o = child.comp.options
@@ -424,6 +453,8 @@ class NodeRunner:
                 log.warning("%s did not stop on %s; killing it", child.label, signal.Signals(self.stop_signal).name)
                 child.proc.kill()
                 child.proc.wait(timeout=5)
+            for t in child.relays:  # its last lines are out before the next stage stops
+                t.join(timeout=2)
 
     def stop(self) -> None:
         """Stop everything, users before what they use: in-process parts and tools, then mocks, then the broker.

@@ -185,3 +185,22 @@ def test_runner_log_lines_escape_control_characters(tmp_path: Path, free_port) -
     assert "\x1b" not in text and "\r" not in text and "\x9b" not in text
     line = next(x for x in text.split("\n") if "a/forward#1:" in x)
     assert "x/\\x1b[2J\\r\\x9bfake -> y/z" in line
+
+
+def test_children_output_is_relayed_escaped(tmp_path: Path, free_port, wait_for) -> None:
+    # a driver logs its port; a port from the file with an escape sequence must not reach the terminal raw
+    port = free_port()
+    toml = tmp_path / "t.toml"
+    toml.write_text(f'broker = "mqtt://127.0.0.1:{port}"\n[nodes.a]\n[[nodes.a.broker]]\nport = {port}\n'
+                    '[[nodes.a.driver]]\ndriver = "icub"\noptions = { port = "/nonexistent/tty\\u001b[2Jx" }\n',
+                    encoding="utf-8")
+    log = tmp_path / "run.log"
+    proc = ferhal_run(toml, log=log)
+    try:
+        wait_for(lambda: "tty\\x1b[2Jx" in log.read_bytes().decode("utf-8", "replace") or proc.poll() is not None,
+                 30, "the driver to report its port")
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        finish(proc)
+    text = log.read_bytes().decode("utf-8")
+    assert "\x1b" not in text and "tty\\x1b[2Jx" in text, text
