@@ -69,14 +69,6 @@ class DriverPlugin(ABC):
         """Open the driver with keyword options (those of ``ferhal.open_driver``)."""
 
     @classmethod
-    def option(cls, name: str) -> Option:
-        """The declared option called ``name``."""
-        for opt in cls.options:
-            if opt.name == name:
-                return opt
-        raise KeyError(name)
-
-    @classmethod
     def has_serial_port(cls) -> bool:
         """True when one of the options is a serial port (so ``--allow-port-scheme`` applies)."""
         return any(o.type == "serial-port" for o in cls.options)

@@ -17,12 +17,16 @@ log = logging.getLogger("ferhal.run")
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``ferhal run`` argument parser."""
-    p = argparse.ArgumentParser(prog="ferhal run", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="ferhal run",
+        description="Start one machine's part of a deployment described in a topology file: check everything, "
+        "then run the node's tools and supervise them.",
+    )
     p.add_argument("topology", help="the deployment's TOML file")
     p.add_argument("--node", required=True, help="which node of the file this machine is")
     p.add_argument("--set", action="append", default=[], metavar="VAR=VALUE",
                    help="set a variable declared in [vars] (repeatable), e.g. --set cam_source=pepper")
-    p.add_argument("--broker", default=None, help="override the file's broker URL (default: the file's)")
+    p.add_argument("--broker", default=None, metavar="URL", help="override the file's broker URL (default: the file's)")
     p.add_argument("--allow-port-scheme", action="append", default=[], metavar="NAME",
                    help="also accept this pyserial URL scheme in drivers' serial ports (repeatable; "
                         "default only device paths, socket://, rfc2217:// and loop://)")

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ferhal.drivers import DriverPlugin
 from ferhal.errors import ConfigError
 from ferhal.protocol import State
 
@@ -102,7 +103,7 @@ def child_args(comp: Component, broker: str, node: str, quiet: bool,
     raise ConfigError(f"{comp.label}: {comp.kind} does not run as a child process")
 
 
-def driver_plugin(comp: Component) -> Any:
+def driver_plugin(comp: Component) -> type[DriverPlugin]:
     """The plugin class of a driver component: its name checked against the installed entry points."""
     from ferhal.drivers import available_drivers, load_plugin
 
