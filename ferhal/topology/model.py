@@ -318,7 +318,22 @@ def _typed(v: Any, fspec: dict[str, Any], where: str) -> Any:
         _check_topics(v, mqtt, fspec, where)
     if fspec.get("url") == "mqtt" and v != "":
         check_broker_url(v, where)
+    if fspec.get("name"):
+        _check_name(v, fspec["name"], where)
     return v
+
+
+def _check_name(v: str, rule: str, where: str) -> None:
+    """A camera name (it becomes the frames' source field) or an expression name, checked at load time."""
+    from ferhal.protocol import Expression
+    from ferhal.protocol.errors import FerhalError
+    from ferhal.protocol.messages import check_source
+
+    try:
+        check_source(v) if rule == "source" else Expression.parse(v)
+    except FerhalError as exc:
+        reason = str(exc).split(": ", 1)[-1]
+        raise ConfigError(f"{where} = {v!r}: {reason}") from None
 
 
 def _in_range(v: float, fspec: dict[str, Any]) -> bool:

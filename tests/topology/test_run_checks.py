@@ -77,6 +77,9 @@ def one_line_error(r: subprocess.CompletedProcess[str], *needles: str) -> str:
         (HEAD + "[[nodes.a.manager]]\nwindow = 0\n", ["window = 0"]),
         (HEAD + "[[nodes.a.broker]]\nport = 65536\n", ["port = 65536", "65535"]),
         (HEAD + '[[nodes.a.forward]]\nfrom = "a/b"\nto = "c/d"\nmax_rate = -1.0\n', ["max_rate = -1.0"]),
+        # names that would only fail once the tool runs (and then be restarted forever)
+        (CAMERA.replace('name = "webcam"', 'name = "Web Cam"'), ["name = 'Web Cam'", "[a-z0-9_.-]"]),
+        (HEAD + '[[nodes.a.manager]]\nfallback = "grumpy"\n', ["fallback = 'grumpy'", "neutral, happy"]),
     ],
 )
 def test_dry_run_refuses_bad_topologies(tmp_path: Path, text: str, needles: list[str]) -> None:
