@@ -1,4 +1,5 @@
-"""Face crops prepared as a model's metadata says: colour, pad/square/grow, resize, scaling, layout."""
+"""Face crops prepared as a model's metadata says: colour, square, margin (or the old pad/grow), resize,
+scaling, layout."""
 
 from __future__ import annotations
 
@@ -18,8 +19,27 @@ _CONVERT = {
 }
 
 
+def margin_region(box: Box, info: ModelInfo, width: int, height: int) -> tuple[int, int, int, int]:
+    """(x1, y1, x2, y2) of a proportional crop: the box (squared if the model says so) grown by
+    ``crop_margin`` times its side on each side, then clamped to the image, so a whole-image box is
+    the whole image at every size."""
+    x, y, w, h = (float(v) for v in box)
+    if info.crop_square:  # elongate the shorter side, centred
+        side = max(w, h)
+        x, y, w, h = x - (side - w) / 2, y - (side - h) / 2, side, side
+    m = info.crop_margin or 0.0
+    x1, y1, x2, y2 = x - m * w, y - m * h, x + w + m * w, y + h + m * h
+    return (
+        max(0, round(x1)),
+        max(0, round(y1)),
+        min(width, round(x2)),
+        min(height, round(y2)),
+    )
+
+
 def crop_region(box: Box, info: ModelInfo) -> tuple[int, int, int, int]:
-    """(x1, y1, x2, y2) of the crop in image coordinates; may reach ``crop_pad`` pixels outside the image."""
+    """(x1, y1, x2, y2) of the old pixel crop (``crop_pad``/``crop_grow`` metadata, as the fer package
+    crops); may reach ``crop_pad`` pixels outside the image."""
     x, y, w, h = box
     if info.crop_square:  # elongate the shorter side, centred
         if h > w:
@@ -61,14 +81,19 @@ def prepare(
 
     src, order = (grey, "grey") if info.color == "grey" and grey is not None else (image.pixels, image.order)
     fill = 0.0
-    if info.crop_pad:  # the fer package pads with the mean of the image's bottom two rows
+    proportional = info.crop_margin is not None
+    if info.crop_pad and not proportional:  # the fer package pads with the mean of the image's bottom two rows
         fill = float(src[-2:].mean())
+    H, W = src.shape[:2]
     w, h = info.input_size
     c = info.channels
     batch = np.empty((len(boxes), h, w, c), dtype=np.float32)
     kept: list[int] = []
     for i, box in enumerate(boxes):
-        sub = _cut(src, crop_region(box, info), info.crop_pad, fill)
+        if proportional:
+            sub = _cut(src, margin_region(box, info, W, H), 0, fill)
+        else:
+            sub = _cut(src, crop_region(box, info), info.crop_pad, fill)
         if sub is None:
             continue
         face = cv2.resize(sub, (w, h))

@@ -42,6 +42,7 @@ class ModelInfo:
     crop_pad: int = 0
     crop_square: bool = False
     crop_grow: int = 0
+    crop_margin: float | None = None  # fraction of the box side per side; None = the old pixel crop (pad, grow)
     extra: dict[str, str] = field(default_factory=dict)  # provenance and anything else, kept verbatim
 
     def __post_init__(self) -> None:
@@ -76,6 +77,8 @@ class ModelInfo:
                 )
         if self.crop_pad < 0 or self.crop_grow < 0:
             raise ModelError(f"ferhal.crop_pad={self.crop_pad}, crop_grow={self.crop_grow}: must be >= 0")
+        if self.crop_margin is not None and not 0.0 <= self.crop_margin <= 2.0:
+            raise ModelError(f"ferhal.crop_margin={self.crop_margin}: must be a fraction of the box side, 0..2")
         self.scaling()  # validate the formulas now, not at the first frame
         self.arousal_map()
 
@@ -120,6 +123,17 @@ class ModelInfo:
             except ValueError:
                 raise ModelError(f"{where}: ferhal.{key}={keys[key]!r}: must be an integer") from None
 
+        def as_float(key: str) -> float | None:
+            if key not in keys:
+                return None
+            try:
+                value = float(keys[key])
+            except ValueError:
+                raise ModelError(f"{where}: ferhal.{key}={keys[key]!r}: must be a number") from None
+            if value != value:  # NaN
+                raise ModelError(f"{where}: ferhal.{key}={keys[key]!r}: must be a number")
+            return value
+
         try:
             cats = tuple(Expression.from_name(c) for c in _split(need("categories")))
         except ModelError:
@@ -152,6 +166,7 @@ class ModelInfo:
             "crop_pad",
             "crop_square",
             "crop_grow",
+            "crop_margin",
         }
         try:
             return cls(
@@ -172,6 +187,7 @@ class ModelInfo:
                 crop_pad=as_int("crop_pad", 0),
                 crop_square=keys.get("crop_square", "0").lower() in ("1", "true", "yes"),
                 crop_grow=as_int("crop_grow", 0),
+                crop_margin=as_float("crop_margin"),
                 extra={k: v for k, v in keys.items() if k not in known},
             )
         except ModelError as exc:
@@ -192,10 +208,13 @@ class ModelInfo:
             "scores": self.scores,
             "scores_kind": self.scores_kind,
             "arousal": self.arousal,
-            "crop_pad": str(self.crop_pad),
             "crop_square": "1" if self.crop_square else "0",
-            "crop_grow": str(self.crop_grow),
         }
+        if self.crop_margin is None:
+            props["crop_pad"] = str(self.crop_pad)
+            props["crop_grow"] = str(self.crop_grow)
+        else:
+            props["crop_margin"] = f"{self.crop_margin:g}"
         if self.input:
             props["input"] = self.input
         if self.affect:

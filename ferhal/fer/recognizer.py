@@ -12,7 +12,7 @@ from ferhal.protocol.categories import Expression
 from .crop import prepare
 from .detect import Box, DetectorConfig, FaceDetector
 from .ensemble import category_matrix, decide
-from .images import to_image
+from .images import Image, to_image
 from .model import Model, load_model
 
 
@@ -54,16 +54,17 @@ class Recognizer:
     def load(
         cls, model: str | Path = "default", threads: int = 1, detector: DetectorConfig | None = None
     ) -> Recognizer:
-        """Open a model (``"default"`` = the shipped mini-Xception) with ``threads`` intra-op threads."""
+        """Open a model (``"default"`` = the shipped mini-Xception) with ``threads`` intra-op threads and the
+        detector ``detector`` says (default: the shipped YuNet)."""
         return cls(load_model(model, threads=threads), FaceDetector(detector))
 
     def __call__(self, image: Any) -> list[FaceResult]:
         """Faces in ``image`` (BGR array or FrameMessage), largest first; ImageError if it cannot be read."""
         t0 = time.perf_counter()
         img = to_image(image)
-        grey = img.grey()
+        grey = img.grey() if self.detector.wants == "grey" or self.model.info.color == "grey" else None
         t1 = time.perf_counter()
-        boxes = self.detector(grey)
+        boxes = self.detector(grey if self.detector.wants == "grey" else _bgr(img))
         t2 = time.perf_counter()
         results = self.classify(img, boxes, grey)
         t3 = time.perf_counter()
@@ -93,3 +94,12 @@ class Recognizer:
                 FaceResult(d.category, d.confidence, d.scores, boxes[i], d.votes, d.valence, d.arousal)
             )
         return results
+
+
+def _bgr(img: Image) -> Any:
+    """BGR pixels for a detector that wants colour (grey is expanded, RGB swapped)."""
+    import cv2
+
+    if img.order == "bgr":
+        return img.pixels
+    return cv2.cvtColor(img.pixels, cv2.COLOR_GRAY2BGR if img.order == "grey" else cv2.COLOR_RGB2BGR)
