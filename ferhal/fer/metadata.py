@@ -222,3 +222,8 @@ class ModelInfo:
             props["affect_labels"] = ",".join(self.affect_labels)
         props.update(self.extra)
         return {PREFIX + k: v for k, v in props.items()}
+
+
+def never_outputs(info: ModelInfo) -> list[str]:
+    """The ferhal categories (lower case) no label of the model maps to: it can never output them."""
+    return [c.name.lower() for c in Expression if c not in info.categories]

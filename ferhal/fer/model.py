@@ -11,7 +11,7 @@ import numpy as np
 
 from ferhal.errors import ModelError
 
-from .metadata import ModelInfo
+from .metadata import ModelInfo, never_outputs
 
 DEFAULT_MODEL = "mini_xception.onnx"
 
@@ -140,9 +140,9 @@ def describe(model: Model) -> str:
             ),
         ),
     ]
-    missing = [c.name.lower() for c in _all() if c not in info.categories]
+    missing = never_outputs(info)
     if missing:
-        rows.append(("never says", ", ".join(missing)))
+        rows.append(("never outputs", f"{', '.join(missing)} (no class of this model maps to it: it can never output it)"))
     rows += [
         ("input", f"{model.input_name} {info.layout} {info.input_size[0]}x{info.input_size[1]} {info.color}"),
         ("scale", f"{info.scale}  (= {a.a:.8g}*x + {a.b:.8g})"),
@@ -154,7 +154,7 @@ def describe(model: Model) -> str:
             if info.affect
             else "none",
         ),
-        ("crop", f"pad {info.crop_pad}, square {'yes' if info.crop_square else 'no'}, grow {info.crop_grow}"),
+        ("crop", _crop_text(info)),
     ]
     rows += sorted(info.extra.items())
     rows += [("graph in", f"{i.name} {i.shape} {i.type}") for i in model.session.get_inputs()]
@@ -163,7 +163,8 @@ def describe(model: Model) -> str:
     return "\n".join(f"{k:<{width}}{v}" for k, v in rows)
 
 
-def _all():
-    from ferhal.protocol.categories import Expression
-
-    return list(Expression)
+def _crop_text(info: ModelInfo) -> str:
+    square = "yes" if info.crop_square else "no"
+    if info.crop_margin is None:
+        return f"pad {info.crop_pad} px, square {square}, grow {info.crop_grow} px (pixel metadata)"
+    return f"square {square}, margin {info.crop_margin:g} of the box side per side, clamped to the image"

@@ -21,16 +21,17 @@ from ferhal.bus.topics import check_pattern, check_topic
 from ferhal.protocol import Expression, ExpressionMessage, State, next_seq, now_us
 from ferhal.protocol.messages import check_source
 
-from .recognizer import FaceResult, Recognizer
+from .detect import DETECTORS
+from .metadata import ModelInfo, never_outputs
+from .recognizer import Recognizer
 from .smoothing import ModeFilter
+from .tracking import TRACKS, FaceTracker
 
 log = logging.getLogger("ferhal.fer")
 
-TRACKS = ("largest", "center")
-
 
 class FerNode:
-    """Per frame: recognise, pick the tracked face, smooth its category, build the message."""
+    """Per frame: recognise, follow one face across frames, smooth its category, build the message."""
 
     def __init__(
         self,
@@ -45,20 +46,14 @@ class FerNode:
         self.source = source
         self.smoother = smoother or ModeFilter()
         self.track = track
+        self.tracker = FaceTracker(track)
+        self.hidden = 0  # frames with faces, but not the followed one
         self.seq = 0
         self.frames = 0
         self.no_face = 0
         self.errors: Counter[str] = Counter()
         self._done: deque[float] = deque(maxlen=64)  # monotonic times of processed frames
         self._latency: deque[float] = deque(maxlen=64)  # seconds from capture stamp to message ready
-
-    def _pick(self, faces: list[FaceResult], width: int, height: int) -> FaceResult:
-        if self.track == "center":
-            cx, cy = width / 2, height / 2
-            return min(
-                faces, key=lambda f: (f.box[0] + f.box[2] / 2 - cx) ** 2 + (f.box[1] + f.box[3] / 2 - cy) ** 2
-            )
-        return faces[0]  # the recogniser returns the largest first
 
     def process(self, frame_msg: Any) -> ExpressionMessage | None:
         """One frame in, the smoothed expression of the tracked face out; None (logged, counted) when
@@ -76,10 +71,16 @@ class FerNode:
             )
             return None
         self._done.append(time.monotonic())
+        i = self.tracker.update([f.box for f in faces], int(frame_msg.width), int(frame_msg.height))
         if not faces:
             self.no_face += 1
             return None
-        face = self._pick(faces, int(frame_msg.width), int(frame_msg.height))
+        if i is None:  # the followed face is not seen this frame; others are: wait a few frames for it
+            self.hidden += 1
+            return None
+        if self.tracker.new_track:
+            self.smoother.reset()  # a different person: the window holds someone else's categories
+        face = faces[i]
         raw = face.category
         smoothed = self.smoother.update(raw)
         if face.votes is not None:
@@ -118,12 +119,18 @@ class FerNode:
         return 1000.0 * sum(self._latency) / len(self._latency) if self._latency else 0.0
 
     def status_detail(self) -> str:
-        """The status line: model, fps, latency, counts."""
+        """The status line: model (and the categories it can never output), fps, latency, counts."""
         errs = sum(self.errors.values())
         return (
-            f"model {self.recognizer.model.info.name}, {self.fps:.1f} fps, latency {self.latency_ms:.0f} ms, "
-            f"frames {self.frames}, no face {self.no_face}, errors {errs}"
+            f"model {model_summary(self.recognizer.model.info)}, {self.fps:.1f} fps, "
+            f"latency {self.latency_ms:.0f} ms, frames {self.frames}, no face {self.no_face}, errors {errs}"
         )[:256]
+
+
+def model_summary(info: ModelInfo) -> str:
+    """The model's name and, if any, the ferhal categories it can never output (e.g. Contempt)."""
+    missing = never_outputs(info)
+    return f"{info.name} (never outputs {', '.join(missing)})" if missing else info.name
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -147,7 +154,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-count", type=int, default=3, help="smoothing: the mode needs this many (default 3)")
     p.add_argument("--fallback", default="neutral", help="smoothing fallback category (default neutral)")
     p.add_argument(
-        "--track", choices=TRACKS, default="largest", help="which face to follow (default largest)"
+        "--track",
+        choices=TRACKS,
+        default="largest",
+        help="whom to follow when a face first appears or is lost; then the same face is followed across "
+        "frames by box overlap (default largest)",
+    )
+    p.add_argument(
+        "--detector",
+        choices=DETECTORS,
+        default="yunet",
+        help="face detector: yunet (shipped CNN), haar (OpenCV cascade), none (frames are pre-cropped faces) "
+        "(default yunet)",
     )
     p.add_argument(
         "--detect-width",
@@ -179,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             raise FerhalError(f"--status-interval {args.status_interval}: must be a finite number of seconds > 0")
         cv2.setNumThreads(args.threads)
         recognizer = Recognizer.load(
-            args.model, threads=args.threads, detector=DetectorConfig(detect_width=args.detect_width)
+            args.model, threads=args.threads, detector=DetectorConfig(kind=args.detector, detect_width=args.detect_width)
         )
         node = FerNode(
             recognizer,
@@ -196,8 +214,14 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     try:
         latest = bus.latest(args.input)
-        bus.set_status(State.ONLINE, f"model {recognizer.model.info.name}, waiting for {args.input}")
+        bus.set_status(State.ONLINE, f"model {model_summary(recognizer.model.info)}, waiting for {args.input}")
         log.info("model %s: %s -> %s", recognizer.model.path, args.input, args.output)
+        if never_outputs(recognizer.model.info):
+            log.warning(
+                "model %s can never output %s: it has no such class",
+                recognizer.model.info.name,
+                ", ".join(never_outputs(recognizer.model.info)),
+            )
         next_status = time.monotonic() + args.status_interval
         while not stop.is_set():
             item = latest.get(timeout=0.5)

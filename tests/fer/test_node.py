@@ -150,3 +150,25 @@ def test_an_image_larger_than_declared_is_refused_before_decoding(recognizer, jp
     with pytest.raises(ImageError, match=rf"decodes to {img.shape[1]}x{img.shape[0]} .*jpeg header"):
         from_frame(jpeg_lie)
     assert node.process(_frame(img, data, 9)) is not None  # and good frames still work
+
+
+def test_status_says_which_categories_the_model_can_never_output(recognizer, jpegs):
+    """The default model has 7 classes, none of them Contempt (its descriptor's labels)."""
+    node = FerNode(recognizer)
+    img, data = jpegs["astronaut"]
+    node.process(_frame(img, data, 1))
+    assert node.status_detail().startswith("model mini-xception (never outputs contempt), ")
+
+
+def test_an_eight_class_model_names_no_missing_category(recognizer):
+    import dataclasses
+
+    from ferhal.fer.node import model_summary
+
+    info = dataclasses.replace(
+        recognizer.model.info,
+        labels=recognizer.model.info.labels + ("contempt",),
+        categories=recognizer.model.info.categories + (Expression.CONTEMPT,),
+        name="eight",
+    )
+    assert model_summary(info) == "eight"
