@@ -82,7 +82,8 @@ def child_args(comp: Component, broker: str, node: str, quiet: bool) -> list[str
         return args + (["--loop"] if o["loop"] else []) + q
     if comp.kind == "fer":
         return ["--broker", broker, "--model", o["model"], "--input", o["input"], "--output", o["output"],
-                "--threads", str(o["threads"]), "--node", _child_node(node, comp)] + q
+                "--threads", str(o["threads"]), "--detector", o["detector"], "--track", o["track"],
+                "--node", _child_node(node, comp)] + q
     if comp.kind == "driver":
         args = [o["driver"], "--broker", broker, "--node", _child_node(node, comp)]
         if o["topic"]:
