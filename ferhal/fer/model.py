@@ -142,7 +142,8 @@ def describe(model: Model) -> str:
     ]
     missing = never_outputs(info)
     if missing:
-        rows.append(("never outputs", f"{', '.join(missing)} (no class of this model maps to it: it can never output it)"))
+        note = "(no class of this model maps to it: it can never output it)"
+        rows.append(("never outputs", f"{', '.join(missing)} {note}"))
     rows += [
         ("input", f"{model.input_name} {info.layout} {info.input_size[0]}x{info.input_size[1]} {info.color}"),
         ("scale", f"{info.scale}  (= {a.a:.8g}*x + {a.b:.8g})"),

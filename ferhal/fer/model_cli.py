@@ -1,4 +1,5 @@
-"""``ferhal-model``: convert Keras hdf5 / export ESR-9 weights to ONNX, and show what a model is."""
+"""``ferhal-model``: convert Keras hdf5 / export ESR-9 weights to ONNX, show what a model is, and evaluate it
+on a labelled folder."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import sys
 from pathlib import Path
 
 from ferhal import FerhalError
+
+from .evaluate import IMAGE_SUFFIXES as _SUFFIXES
 
 log = logging.getLogger("ferhal.model")
 
@@ -44,6 +47,61 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 320x240") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise argparse.ArgumentTypeError(f"{text!r}: each side must be 16..8192")
+    return w, h
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import cv2
+
+    from .detect import DetectorConfig
+    from .evaluate import collect, load_labels, report, run_eval, write_outputs
+    from .metadata import never_outputs
+    from .progress import Progress
+    from .recognizer import Recognizer
+
+    labels = load_labels(args.labels)
+    items = collect(Path(args.dir), labels)
+    if not items:
+        raise FerhalError(f"{args.dir}: the class folders hold no images ({', '.join(sorted(_SUFFIXES))})")
+    cv2.setNumThreads(args.threads)
+    rec = Recognizer.load(
+        args.model, threads=args.threads, detector=DetectorConfig(kind=args.detector, detect_width=args.detect_width)
+    )
+    never = never_outputs(rec.model.info)
+    if never:
+        print(f"note: model {rec.model.info.name} can never output {', '.join(never)} (it has no such class)")
+
+    def classify(img):  # noqa: ANN001, ANN202 - a BGR array in, the largest face's category out
+        faces = rec(img)
+        return faces[0].category if faces else None
+
+    bar = Progress(len(items), "eval", stream=None if not args.quiet else _Null())
+    try:
+        ev = run_eval(items, classify, never, frame=args.frame, progress=bar.step)
+    finally:
+        bar.close()
+    summary = ev.summary()
+    summary.update(model=str(rec.model.path), detector=args.detector, frame=args.frame and list(args.frame))
+    print(report(summary))
+    js, png = write_outputs(summary, Path(args.out))
+    print(f"wrote {js} and {png}")
+    return 0
+
+
+class _Null:
+    """A stream that is not a terminal (so the progress bar stays silent)."""
+
+    def isatty(self) -> bool:
+        return False
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ferhal-model argument parser."""
     p = argparse.ArgumentParser(prog="ferhal-model", description=__doc__)
@@ -66,6 +124,40 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="print what a model is")
     i.add_argument("file", help="an .onnx file, or 'default'")
     i.set_defaults(func=_info)
+    v = sub.add_parser(
+        "eval",
+        help="accuracy, per-class recall, detection rate and a confusion matrix on a folder of class folders",
+        description="Evaluate the whole runner (detector + crop + model) on DIR/<class>/*.png|jpg; class folder "
+        "names (happy, angry, sadness, contempt, ...) are mapped to ferhal's categories by a TOML table.",
+    )
+    v.add_argument("dir", help="a folder of class folders, e.g. DIR/happy/*.jpg, DIR/sadness/*.png")
+    v.add_argument("--model", default="default", help="ONNX model file, or 'default' (default %(default)s)")
+    v.add_argument(
+        "--detector",
+        choices=("yunet", "haar", "none"),
+        default="yunet",
+        help="face detector; none = the images are pre-cropped faces (default %(default)s)",
+    )
+    v.add_argument(
+        "--frame",
+        type=_size,
+        default=None,
+        metavar="WxH",
+        help="place each image, centred at its own size (shrunk to fit), in a camera frame of this size first "
+        "(default: the image as it is)",
+    )
+    v.add_argument(
+        "--detect-width",
+        type=int,
+        default=320,
+        help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)",
+    )
+    v.add_argument("--labels", default=None, help="a TOML file with more [labels] folder = category entries")
+    v.add_argument("--threads", type=int, default=1, help="onnxruntime and OpenCV threads (default 1)")
+    v.add_argument(
+        "-o", "--out", default="ferhal-eval", help="folder for confusion.json and confusion.png (default %(default)s)"
+    )
+    v.set_defaults(func=_eval)
     return p
 
 

@@ -196,9 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 < args.status_interval < float("inf"):
             raise FerhalError(f"--status-interval {args.status_interval}: must be a finite number of seconds > 0")
         cv2.setNumThreads(args.threads)
-        recognizer = Recognizer.load(
-            args.model, threads=args.threads, detector=DetectorConfig(kind=args.detector, detect_width=args.detect_width)
-        )
+        detector = DetectorConfig(kind=args.detector, detect_width=args.detect_width)
+        recognizer = Recognizer.load(args.model, threads=args.threads, detector=detector)
         node = FerNode(
             recognizer,
             source=source,

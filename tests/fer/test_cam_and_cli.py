@@ -75,7 +75,8 @@ def test_make_frame_resizes_and_encodes(encoding):
 def test_model_info_default(capsys):
     assert model_main(["info", "default"]) == 0
     out = capsys.readouterr().out
-    assert "mini-xception" in out and "never outputs   contempt (no class of this model maps to it: it can never output it)" in out
+    assert "mini-xception" in out
+    assert "never outputs   contempt (no class of this model maps to it: it can never output it)" in out
     assert "59534287fdfb125e30a94400296c25ea9f5d706fca93dd8adbbbed916799ea0e" in out
 
 

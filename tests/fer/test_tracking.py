@@ -5,12 +5,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from ferhal.protocol import Encoding, FrameMessage, now_us
 
 from ferhal import ConfigError, Expression
 from ferhal.fer import Recognizer
 from ferhal.fer.node import FerNode
 from ferhal.fer.tracking import FaceTracker, iou
+from ferhal.protocol import Encoding, FrameMessage, now_us
 
 
 def test_iou_of_literal_boxes():
@@ -63,8 +63,9 @@ def _head(faces_dir, name, box):
 
 def test_fer_node_follows_one_person_while_another_crosses_and_grows(faces_dir):
     """Real frames, real YuNet and model: the astronaut (happy) walks right along the top, Grace Hopper
-    (neutral) walks left along the bottom, crossing under her, and comes closer (grows past the astronaut's size). The old
-    per-frame rule (largest face in each frame) switched to Grace Hopper; the node stays on the astronaut."""
+    (neutral) walks left along the bottom, crossing under her, and comes closer (grows past the astronaut's
+    size). The old per-frame rule (largest face in each frame) switched to Grace Hopper; the node stays on
+    the astronaut."""
     happy = _head(faces_dir, "astronaut.png", (150, 30, 150, 180))
     neutral = _head(faces_dir, "grace_hopper.jpg", (140, 70, 260, 300))
     rec = Recognizer.load("default")
