@@ -3,6 +3,8 @@ scaling, layout."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .detect import Box
@@ -73,10 +75,40 @@ def _cut(pixels: np.ndarray, region: tuple[int, int, int, int], pad: int, fill: 
     return sub
 
 
+def eye_angle(landmarks: tuple[tuple[float, float], ...]) -> float:
+    """Degrees the eye line (YuNet's first two landmarks) is turned from level; positive = clockwise on screen."""
+    (rx, ry), (lx, ly) = landmarks[0], landmarks[1]
+    return math.degrees(math.atan2(ly - ry, lx - rx))
+
+
+def aligned(src: np.ndarray, box: Box, info: ModelInfo, angle: float) -> np.ndarray:
+    """The proportional crop of ``box`` turned by ``angle`` degrees about the box centre (eyes level),
+    straight at the model's input size; pixels from outside the image repeat its border."""
+    import cv2
+
+    x, y, bw, bh = box
+    if info.crop_square:
+        bw = bh = max(bw, bh)
+    m = info.crop_margin or 0.0
+    sw, sh = bw * (1 + 2 * m), bh * (1 + 2 * m)
+    w, h = info.input_size
+    cx, cy = box[0] + box[2] / 2, box[1] + box[3] / 2
+    rot = cv2.getRotationMatrix2D((cx, cy), angle, 1.0)
+    scale = np.array([[w / sw, 0], [0, h / sh]])
+    mat = scale @ rot
+    mat[:, 2] += np.array([w / 2, h / 2]) - scale @ np.array([cx, cy])
+    return cv2.warpAffine(src, mat, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
 def prepare(
-    image: Image, boxes: list[Box], info: ModelInfo, grey: np.ndarray | None = None
+    image: Image,
+    boxes: list[Box],
+    info: ModelInfo,
+    grey: np.ndarray | None = None,
+    angles: list[float] | None = None,
 ) -> tuple[np.ndarray, list[int]]:
-    """A float32 batch for the model, and the indexes of the boxes that gave a crop."""
+    """A float32 batch for the model, and the indexes of the boxes that gave a crop; ``angles`` (degrees per
+    box, from landmarks) turn proportional crops upright."""
     import cv2
 
     src, order = (grey, "grey") if info.color == "grey" and grey is not None else (image.pixels, image.order)
@@ -90,13 +122,16 @@ def prepare(
     batch = np.empty((len(boxes), h, w, c), dtype=np.float32)
     kept: list[int] = []
     for i, box in enumerate(boxes):
-        if proportional:
-            sub = _cut(src, margin_region(box, info, W, H), 0, fill)
+        if proportional and angles is not None and angles[i]:
+            face = aligned(src, box, info, angles[i])
         else:
-            sub = _cut(src, crop_region(box, info), info.crop_pad, fill)
-        if sub is None:
-            continue
-        face = cv2.resize(sub, (w, h))
+            if proportional:
+                sub = _cut(src, margin_region(box, info, W, H), 0, fill)
+            else:
+                sub = _cut(src, crop_region(box, info), info.crop_pad, fill)
+            if sub is None:
+                continue
+            face = cv2.resize(sub, (w, h))
         if order != info.color:
             face = cv2.cvtColor(face, getattr(cv2, _CONVERT[(order, info.color)]))
         batch[len(kept)] = face.reshape(h, w, c)

@@ -72,7 +72,8 @@ def _eval(args: argparse.Namespace) -> int:
         raise FerhalError(f"{args.dir}: the class folders hold no images ({', '.join(sorted(_SUFFIXES))})")
     cv2.setNumThreads(args.threads)
     rec = Recognizer.load(
-        args.model, threads=args.threads, detector=DetectorConfig(kind=args.detector, detect_width=args.detect_width)
+        args.model, threads=args.threads, detector=DetectorConfig(kind=args.detector, detect_width=args.detect_width),
+        align=args.align,
     )
     never = never_outputs(rec.model.info)
     if never:
@@ -151,6 +152,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=320,
         help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)",
+    )
+    v.add_argument(
+        "--no-align",
+        dest="align",
+        action="store_false",
+        help="do not turn tilted faces upright by YuNet's eye landmarks (default: turn them)",
     )
     v.add_argument("--labels", default=None, help="a TOML file with more [labels] folder = category entries")
     v.add_argument("--threads", type=int, default=1, help="onnxruntime and OpenCV threads (default 1)")

@@ -173,6 +173,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=320,
         help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)",
     )
+    p.add_argument(
+        "--no-align",
+        dest="align",
+        action="store_false",
+        help="do not turn tilted faces upright by YuNet's eye landmarks (default: turn them)",
+    )
     p.add_argument("--status-interval", type=float, default=2.0, help="seconds between status updates")
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
     return p
@@ -197,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
             raise FerhalError(f"--status-interval {args.status_interval}: must be a finite number of seconds > 0")
         cv2.setNumThreads(args.threads)
         detector = DetectorConfig(kind=args.detector, detect_width=args.detect_width)
-        recognizer = Recognizer.load(args.model, threads=args.threads, detector=detector)
+        recognizer = Recognizer.load(args.model, threads=args.threads, detector=detector, align=args.align)
         node = FerNode(
             recognizer,
             source=source,

@@ -9,7 +9,7 @@ from typing import Any
 
 from ferhal.protocol.categories import Expression
 
-from .crop import prepare
+from .crop import eye_angle, prepare
 from .detect import Box, DetectorConfig, FaceDetector
 from .ensemble import category_matrix, decide
 from .images import Image, to_image
@@ -44,19 +44,26 @@ class StageTimes:
 class Recognizer:
     """Detects faces and classifies their expressions with an ONNX FER model."""
 
-    def __init__(self, model: Model, detector: FaceDetector | None = None) -> None:
+    def __init__(self, model: Model, detector: FaceDetector | None = None, align: bool = True) -> None:
         self.model = model
         self.detector = detector or FaceDetector()
+        # turn crops so the eyes are level when the detector gives landmarks (YuNet) and the face is tilted
+        # 3 degrees or more: it keeps turned faces right (bench/RESULTS.md, fer accuracy)
+        self.align = align
         self._matrix = category_matrix(model.info)
         self.times = StageTimes()
 
     @classmethod
     def load(
-        cls, model: str | Path = "default", threads: int = 1, detector: DetectorConfig | None = None
+        cls,
+        model: str | Path = "default",
+        threads: int = 1,
+        detector: DetectorConfig | None = None,
+        align: bool = True,
     ) -> Recognizer:
         """Open a model (``"default"`` = the shipped mini-Xception) with ``threads`` intra-op threads and the
         detector ``detector`` says (default: the shipped YuNet)."""
-        return cls(load_model(model, threads=threads), FaceDetector(detector))
+        return cls(load_model(model, threads=threads), FaceDetector(detector), align=align)
 
     def __call__(self, image: Any) -> list[FaceResult]:
         """Faces in ``image`` (BGR array or FrameMessage), largest first; ImageError if it cannot be read."""
@@ -64,21 +71,27 @@ class Recognizer:
         img = to_image(image)
         grey = img.grey() if self.detector.wants == "grey" or self.model.info.color == "grey" else None
         t1 = time.perf_counter()
-        boxes = self.detector(grey if self.detector.wants == "grey" else _bgr(img))
+        found = self.detector.detect(grey if self.detector.wants == "grey" else _bgr(img))
+        boxes = [d.box for d in found]
+        angles = None
+        if self.align and any(d.landmarks for d in found):
+            angles = [_level(d.landmarks) for d in found]
         t2 = time.perf_counter()
-        results = self.classify(img, boxes, grey)
+        results = self.classify(img, boxes, grey, angles)
         t3 = time.perf_counter()
         self.times = StageTimes(decode=t1 - t0, detect=t2 - t1, infer=t3 - t2, faces=len(results))
         return results
 
-    def classify(self, image: Any, boxes: list[Box], grey: Any = None) -> list[FaceResult]:
-        """Classify given face boxes in one batched model run."""
+    def classify(
+        self, image: Any, boxes: list[Box], grey: Any = None, angles: list[float] | None = None
+    ) -> list[FaceResult]:
+        """Classify given face boxes in one batched model run (``angles``: degrees to turn each crop upright)."""
         img = to_image(image)
         if not boxes:
             return []
         if grey is None and self.model.info.color == "grey":
             grey = img.grey()
-        batch, kept = prepare(img, boxes, self.model.info, grey)
+        batch, kept = prepare(img, boxes, self.model.info, grey, angles)
         if not kept:
             return []
         out = self.model.run(batch)
@@ -103,3 +116,11 @@ def _bgr(img: Image) -> Any:
     if img.order == "bgr":
         return img.pixels
     return cv2.cvtColor(img.pixels, cv2.COLOR_GRAY2BGR if img.order == "grey" else cv2.COLOR_RGB2BGR)
+
+
+def _level(landmarks: tuple[tuple[float, float], ...], below: float = 3.0) -> float:
+    """The angle that levels the eyes, or 0 (the plain crop) when it is under ``below`` degrees or unknown."""
+    if len(landmarks) < 2:
+        return 0.0
+    a = eye_angle(landmarks)
+    return a if abs(a) >= below else 0.0

@@ -172,3 +172,33 @@ def test_bad_margin_is_a_model_error(rec):
     for bad in ("-0.1", "wide", "nan", "3"):
         with pytest.raises(ModelError, match="ferhal.crop_margin"):
             ModelInfo.from_props({**props, "ferhal.crop_margin": bad})
+
+
+def _turned(img: np.ndarray, angle: float) -> np.ndarray:
+    h, w = img.shape[:2]
+    m = cv2.getRotationMatrix2D((w / 2, h / 2), angle, 1.0)
+    return cv2.warpAffine(img, m, (w, h), borderMode=cv2.BORDER_REPLICATE)
+
+
+def test_a_tilted_face_is_turned_upright_before_the_model(rec, faces_dir):
+    """Grace Hopper turned 20 degrees: with the landmarks the crop has level eyes and she stays Neutral."""
+    turned = _turned(_photo(faces_dir, "grace_hopper.jpg"), 20)
+    det = rec.detector.detect(turned)[0]
+    from ferhal.fer.crop import aligned, eye_angle
+
+    assert eye_angle(det.landmarks) == pytest.approx(-20, abs=6)
+    crop = aligned(cv2.cvtColor(turned, cv2.COLOR_BGR2GRAY), det.box, rec.model.info, eye_angle(det.landmarks))
+    again = rec.detector.detect(cv2.cvtColor(cv2.resize(crop, (256, 256)), cv2.COLOR_GRAY2BGR))
+    assert len(again) == 1 and abs(eye_angle(again[0].landmarks)) < 6
+    assert rec.align
+    faces = rec(turned)
+    plain = Recognizer(rec.model, rec.detector, align=False)(turned)
+    assert faces[0].category == Expression.NEUTRAL
+    assert faces[0].scores[Expression.NEUTRAL] > plain[0].scores[Expression.NEUTRAL] + 0.2
+
+
+def test_an_upright_face_gets_the_plain_crop(rec, faces_dir):
+    img = _photo(faces_dir, "astronaut.png")
+    a = rec(img)[0]
+    b = Recognizer(rec.model, rec.detector, align=False)(img)[0]
+    assert a.scores == b.scores  # eyes within 3 degrees of level: no turning, the same crop
