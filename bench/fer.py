@@ -1,6 +1,6 @@
 """FER runner benchmark: frames/s and time per stage at 320x240 and 640x480, per model and thread count.
 
-Stages per frame: decode (JPEG -> pixels, grey), detect (Haar), infer (crop + one batched ONNX run + rules),
+Stages per frame: decode (JPEG -> pixels, grey), detect (YuNet, the default; Haar as the peer), infer (crop + one batched ONNX run + rules),
 encode (the ExpressionMessage to CBOR for publishing). Models: the shipped mini-Xception, and the ESR-9 graph
 built from made-up weights of the real shapes (the real branch weights cannot be had here). Peers measured in
 the same run: the camera rates to keep up with (iCub 320x240 at 30 fps, Pepper 640x480 at 24 fps),
@@ -67,10 +67,12 @@ def frame_of(size: tuple[int, int]) -> FrameMessage:
     return FrameMessage(source="cam0", width=w, height=h, encoding=Encoding.JPEG, data=data)
 
 
-def run(model: str, size: tuple[int, int], threads: int, frames: int, detect_width: int = 320) -> dict:
+def run(
+    model: str, size: tuple[int, int], threads: int, frames: int, detect_width: int = 320, detector: str = "yunet"
+) -> dict:
     """Time ``frames`` frames through FerNode.process + encode; medians per stage in ms, and frames/s."""
     cv2.setNumThreads(threads)
-    rec = Recognizer.load(model, threads=threads, detector=DetectorConfig(detect_width=detect_width))
+    rec = Recognizer.load(model, threads=threads, detector=DetectorConfig(kind=detector, detect_width=detect_width))
     node = FerNode(rec)
     base = frame_of(size)
     stages: dict[str, list[float]] = {"decode": [], "detect": [], "infer": [], "encode": []}
@@ -97,11 +99,33 @@ def run(model: str, size: tuple[int, int], threads: int, frames: int, detect_wid
     return out
 
 
+GOAL_FPS = {(320, 240): 160.0, (640, 480): 100.0}  # issue 20, one core, mini-Xception, detection included
+
+
+def detector_table(frames: int) -> None:
+    """Haar beside YuNet (and YuNet on a smaller copy) with mini-Xception on one core, detection included."""
+    print("detectors, mini-xception, 1 thread: median ms per stage, fps of the whole loop")
+    print(f"{'detector':<22}{'size':<9}{'faces':>6}{'decode':>8}{'detect':>8}{'infer':>8}{'fps':>8}{'goal':>7}"
+          f"{'ratio':>7}")
+    peers = (("haar (before)", "haar", 320), ("yunet", "yunet", 320), ("yunet, detect 160", "yunet", 160))
+    for size in TARGETS:
+        for name, kind, dw in peers:
+            r = run("default", size, 1, frames, detect_width=dw, detector=kind)
+            goal = GOAL_FPS[size]
+            print(f"{name:<22}{size[0]}x{size[1]:<5}{r['faces']:>6.0f}{r['decode']:>8.2f}{r['detect']:>8.2f}"
+                  f"{r['infer']:>8.2f}{r['fps']:>8.1f}{goal:>7.0f}{r['fps'] / goal:>7.2f}")
+    print()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--detectors-only", action="store_true", help="only the Haar / YuNet table")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores (shared, noisy); frames per cell: {args.frames}")
+    detector_table(args.frames)
+    if args.detectors_only:
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         esr9 = str(made_up_esr9(Path(tmp) / "esr9.onnx"))
         header = (

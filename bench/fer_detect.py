@@ -137,7 +137,8 @@ def build_cases(size: tuple[int, int], quick: bool = False) -> list[Case]:
     for src in (a[260:, :], g[380:, :], a[200:, 250:], g[420:, 100:400]):
         cases.append(Case("no face", cv2.resize(src, (W, H), interpolation=cv2.INTER_AREA), []))
     for k in range(4):
-        cases.append(Case("no face", cv2.GaussianBlur(rng.integers(0, 256, (H, W, 3), np.uint8), (5 + 2 * k,) * 2, 0), []))
+        noise = rng.integers(0, 256, (H, W, 3), np.uint8)
+        cases.append(Case("no face", cv2.GaussianBlur(noise, (5 + 2 * k,) * 2, 0), []))
     cases.append(Case("no face", blank(), []))
     cases.append(Case("no face", np.tile(np.linspace(0, 255, W, dtype=np.uint8)[None, :, None], (H, 1, 3)), []))
     return cases
@@ -205,6 +206,25 @@ def size_sweep(rec: Recognizer, size: tuple[int, int]) -> dict[int, float]:
     return out
 
 
+def tilt_table(rec: Recognizer, size: tuple[int, int]) -> dict[int, tuple[float, float]]:
+    """By tilt (degrees, both directions): share of found faces given their label, mean score of the label."""
+    W, H = size
+    photos = load_photos()
+    res: dict[int, list] = {}
+    for name, (box, label) in PHOTOS.items():
+        for s in (48, 64, 96, 128, 160):
+            for a in (-25, -20, -15, -8, 0, 8, 15, 20, 25):
+                f = np.full((H, W, 3), GREY, np.uint8)
+                t = put(f, photos[name], box, s, (W / 2, H / 2), a)
+                hit = [x for x in rec(f) if inside(x.box, t)]
+                r = res.setdefault(abs(a), [0, 0, []])
+                if hit:
+                    r[1] += 1
+                    r[0] += hit[0].category == label
+                    r[2].append(hit[0].scores[int(label)])
+    return {k: (v[0] / max(1, v[1]), float(np.mean(v[2])) if v[2] else 0.0) for k, v in sorted(res.items())}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer face sizes")
@@ -219,7 +239,7 @@ def main() -> int:
         "haar, pixel crop (before)": ("haar", 320, False, old_info),
         "haar, proportional crop": ("haar", 320, False, info),
         "yunet, proportional crop": ("yunet", 320, False, info),
-        "yunet, proportional, aligned": ("yunet", 320, True, info),
+        "yunet, proportional, aligned (now)": ("yunet", 320, True, info),
     }
     for size in ((320, 240), (640, 480)):
         cases = build_cases(size, args.quick)
@@ -237,12 +257,18 @@ def main() -> int:
             rec = Recognizer(base.model, FaceDetector(DetectorConfig(kind="yunet", detect_width=0)))
             rows.append(("yunet at full size (no downscale)", evaluate(rec, cases, reference)))
         groups = list(rows[0][1]["groups"])
-        print(f"{'detector, crop':<36}{'frontal':>8}" + "".join(f"{g:>13}" for g in groups)
-              + f"{'FP frames':>11}{'agree':>7}{'score':>7}{'ms':>7}")
+        head = "".join(f"{g:>13}" for g in groups)
+        print(f"{'detector, crop':<36}{'frontal':>8}{head}{'FP frames':>11}{'agree':>7}{'score':>7}{'ms':>7}")
         for name, r in rows:
-            print(f"{name:<36}{r['frontal']:>8.3f}" + "".join(f"{r['groups'][g]:>13.3f}" for g in groups)
-                  + f"{r['false_positive_frames']:>5}/{r['no_face_frames']:<5}{r['agreement']:>7.3f}{r['label_score']:>7.3f}{r['ms']:>7.2f}")
+            cells = "".join(f"{r['groups'][g]:>13.3f}" for g in groups)
+            fp = f"{r['false_positive_frames']:>5}/{r['no_face_frames']:<5}"
+            print(f"{name:<36}{r['frontal']:>8.3f}{cells}{fp}{r['agreement']:>7.3f}{r['label_score']:>7.3f}{r['ms']:>7.2f}")
         print(f"  (agreement over {rows[0][1]['agreement_n']} faces the model alone gets right)")
+        for align in (False, True):
+            rec = Recognizer(base.model, FaceDetector(DetectorConfig(kind="yunet")), align=align)
+            tab = tilt_table(rec, size)
+            print(f"  yunet {'aligned' if align else 'plain  '} by tilt (right, label score): "
+                  + ", ".join(f"{a}deg {r:.2f}/{sc:.3f}" for a, (r, sc) in tab.items()))
         for kind in ("haar", "yunet"):
             rec = Recognizer(base.model, FaceDetector(DetectorConfig(kind=kind)))
             sweep = size_sweep(rec, size)

@@ -164,7 +164,7 @@ def report(summary: dict[str, Any]) -> str:
     for name, r in summary["recall"].items():
         note = "  (the model can never output it)" if name in summary["never_outputs"] else ""
         lines.append(f"  recall {name:<11} {r:.3f}{note}")
-    if summary["never_outputs"]:
+    if any(name in summary["never_outputs"] for name in summary["recall"]):
         lines.append(
             f"mean recall, classes the model can output  {summary['mean_recall_outputtable']:.3f}"
             f"  (it never outputs {', '.join(summary['never_outputs'])})"
@@ -198,9 +198,8 @@ def confusion_image(summary: dict[str, Any], cell: int = 56) -> np.ndarray:
     left, top = 110, 90
     img = np.full((top + cell * len(rows) + 30, left + cell * len(cols) + 10, 3), 255, np.uint8)
     font = cv2.FONT_HERSHEY_SIMPLEX
-    for j, name in enumerate(cols):
-        x = left + j * cell + cell // 2
-        cv2.putText(img, name[:8], (x - 24, top - 10), font, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    for j, name in enumerate(cols):  # staggered in two rows so long names do not run together
+        cv2.putText(img, name, (left + j * cell + 2, top - 10 - 20 * (j % 2)), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, "predicted ->", (left, 20), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, "true", (8, 20), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     for r, i in enumerate(rows):
