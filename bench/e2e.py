@@ -4,7 +4,7 @@ Runs ``ferhal demo`` (every node of the reference scenario with its own processe
 forward, FER runner, mirrored managers, both drivers; the face-board and NAOqi mocks) at 30 fps
 with 320×240 frames, the bundled photographs alternating every ``--hold`` seconds so the
 expression keeps changing, and reads the latencies the demo measured at the devices. Prints
-p50/p99 against the goals (p50 ≤ 25 ms, p99 ≤ 60 ms) and the model's own share (capture to the
+p50/p99 against the goals (p50 ≤ 12 ms, p99 ≤ 30 ms; earlier 25 / 60 ms) and the model's own share (capture to the
 FER output on the bus). Run: ``python bench/e2e.py [--seconds 40]``.
 """
 
@@ -18,7 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-GOAL_P50, GOAL_P99 = 25.0, 60.0
+GOAL_P50, GOAL_P99 = 12.0, 30.0  # issue 20 (capture -> last iCub byte); issue 2's were 25 / 60 ms
 
 
 def main() -> int:
