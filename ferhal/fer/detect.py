@@ -16,6 +16,7 @@ Point = tuple[float, float]
 
 DETECTORS = ("yunet", "haar", "none")
 YUNET_MODEL = "face_detection_yunet_2023mar.onnx"
+MIN_YUNET_SIDE = 20  # pixels of the copy YuNet runs on; smaller images hold no face it can find
 
 
 @dataclass(frozen=True)
@@ -155,13 +156,23 @@ class YuNetDetector:
         bgr = pixels if pixels.ndim == 3 else cv2.cvtColor(pixels, cv2.COLOR_GRAY2BGR)
         h, w = bgr.shape[:2]
         small, f = _shrink(bgr, self.config.detect_width)
+        if min(small.shape[:2]) < MIN_YUNET_SIDE:  # no face fits; YuNet gives inf/NaN boxes on such slivers
+            return []
         size = (small.shape[1], small.shape[0])
-        if size != self._size:
-            self.net.setInputSize(size)
-            self._size = size
-        _, rows = self.net.detect(small)
+        try:
+            if size != self._size:
+                self.net.setInputSize(size)
+                self._size = size
+            _, rows = self.net.detect(small)
+        except cv2.error as exc:  # a frame OpenCV's network cannot take: the frame is bad, not the node
+            from .images import ImageError
+
+            last = str(exc).strip().splitlines()[-1] if str(exc).strip() else "cv2.error"
+            raise ImageError(f"image {w}x{h}: YuNet face detection refused it: {last}") from None
         out = []
         for r in rows if rows is not None else []:
+            if not np.isfinite(r).all():
+                continue
             box = _clip_box(r[0] * f, r[1] * f, (r[0] + r[2]) * f, (r[1] + r[3]) * f, w, h)
             if box:
                 marks = tuple((float(r[4 + 2 * i] * f), float(r[5 + 2 * i] * f)) for i in range(5))
