@@ -204,8 +204,11 @@ def test_an_upright_face_gets_the_plain_crop(rec, faces_dir):
     assert a.scores == b.scores  # eyes within 3 degrees of level: no turning, the same crop
 
 
+SLIVERS = [(1, 1, 3), (2, 2), (16, 16, 3), (1, 2000, 3), (2000, 1), (33, 3000, 3), (19, 640, 3)]
+
+
 @pytest.mark.parametrize("kind", ["yunet", "haar", "none"])
-@pytest.mark.parametrize("shape", [(1, 1, 3), (2, 2), (16, 16, 3), (1, 2000, 3), (2000, 1), (33, 3000, 3), (19, 640, 3)])
+@pytest.mark.parametrize("shape", SLIVERS)
 def test_slivers_and_tiny_images_give_no_face_not_a_crash(rec, kind, shape):
     """YuNet returned infinite boxes for a 16x16 or 1x2000 image (OverflowError); they hold no face."""
     r = Recognizer(rec.model, FaceDetector(DetectorConfig(kind=kind)))

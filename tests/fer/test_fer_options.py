@@ -1,4 +1,5 @@
-"""The topology `fer` component's `detector` and `track` keys reach ferhal-fer's command line."""
+"""ferhal-fer's --detector / --track / --no-align, and the topology `fer` component's `detector` and `track`
+keys that reach them."""
 
 from __future__ import annotations
 
@@ -38,3 +39,18 @@ def test_keys_are_passed_on():
 def test_unknown_detector_is_a_config_error():
     with pytest.raises(ConfigError, match="detector = 'cnn': must be one of 'yunet', 'haar', 'none'"):
         _fer_args('detector = "cnn"')
+
+
+def test_ferhal_fer_detector_option():
+    import subprocess
+    import sys
+
+    bad = subprocess.run([sys.executable, "-m", "ferhal.fer.node", "--detector", "cnn"], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and "argument --detector: invalid choice: 'cnn'" in bad.stderr
+    from ferhal.fer.node import build_parser
+
+    a = build_parser().parse_args([])
+    assert (a.detector, a.track, a.align) == ("yunet", "largest", True)
+    a = build_parser().parse_args(["--detector", "none", "--track", "center", "--no-align"])
+    assert (a.detector, a.track, a.align) == ("none", "center", False)
