@@ -253,6 +253,8 @@ def main() -> int:
             rec = Recognizer(model, FaceDetector(DetectorConfig(kind=kind, detect_width=dw)), align=align)
             r = evaluate(rec, cases, reference)
             rows.append((name, r))
+        rec = Recognizer(base.model, LandmarkCentred(DetectorConfig(kind="yunet")))
+        rows.append(("yunet, upright, landmark-centred", evaluate(rec, cases, reference)))
         if size == (640, 480):
             rec = Recognizer(base.model, FaceDetector(DetectorConfig(kind="yunet", detect_width=0)))
             rows.append(("yunet at full size (no downscale)", evaluate(rec, cases, reference)))
@@ -264,16 +266,34 @@ def main() -> int:
             fp = f"{r['false_positive_frames']:>5}/{r['no_face_frames']:<5}"
             print(f"{name:<36}{r['frontal']:>8.3f}{cells}{fp}{r['agreement']:>7.3f}{r['label_score']:>7.3f}{r['ms']:>7.2f}")
         print(f"  (agreement over {rows[0][1]['agreement_n']} faces the model alone gets right)")
-        for align in (False, True):
-            rec = Recognizer(base.model, FaceDetector(DetectorConfig(kind="yunet")), align=align)
+        for align, det in ((False, FaceDetector), (True, FaceDetector), (True, LandmarkCentred)):
+            rec = Recognizer(base.model, det(DetectorConfig(kind="yunet")), align=align)
             tab = tilt_table(rec, size)
-            print(f"  yunet {'aligned' if align else 'plain  '} by tilt (right, label score): "
+            what = ("aligned" if align else "plain") + (", centred" if det is LandmarkCentred else "")
+            print(f"  yunet {what} by tilt (right, label score): "
                   + ", ".join(f"{a}deg {r:.2f}/{sc:.3f}" for a, (r, sc) in tab.items()))
         for kind in ("haar", "yunet"):
             rec = Recognizer(base.model, FaceDetector(DetectorConfig(kind=kind)))
             sweep = size_sweep(rec, size)
             print(f"  {kind} detection by face height: " + ", ".join(f"{s}px {v:.2f}" for s, v in sweep.items()))
     return 0
+
+
+class LandmarkCentred(FaceDetector):
+    """YuNet with each box moved sideways to centre on the eye-mouth midline (measured, not kept)."""
+
+    def detect(self, pixels):  # noqa: ANN001, ANN201
+        from ferhal.fer.detect import Detection
+
+        out = []
+        for d in super().detect(pixels):
+            if d.landmarks:
+                (rx, _), (lx, _), _, (mr, _), (ml, _) = d.landmarks
+                cx = ((rx + lx) / 2 + (mr + ml) / 2) / 2
+                x, y, w, h = d.box
+                d = Detection((round(cx - w / 2), y, w, h), d.landmarks, d.score)
+            out.append(d)
+        return out
 
 
 def _with_info(model, info):  # noqa: ANN001, ANN202 - the same session read with other metadata
