@@ -159,7 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_false",
         help="do not turn tilted faces upright by YuNet's eye landmarks (default: turn them)",
     )
-    v.add_argument("--labels", default=None, help="a TOML file with more [labels] folder = category entries")
+    v.add_argument(
+        "--labels",
+        default=None,
+        help="a TOML file with more [labels] folder = category entries (default: only the shipped "
+        "ferhal/fer/eval_labels.toml)",
+    )
     v.add_argument("--threads", type=int, default=1, help="onnxruntime and OpenCV threads (default 1)")
     v.add_argument(
         "-o", "--out", default="ferhal-eval", help="folder for confusion.json and confusion.png (default %(default)s)"
