@@ -198,8 +198,12 @@ class FaceDetector:
 
     def __init__(self, config: DetectorConfig | None = None) -> None:
         self.config = config or DetectorConfig()
-        impl = {"yunet": YuNetDetector, "haar": HaarDetector, "none": NoDetector}[self.config.kind]
-        self.impl = impl(self.config)
+        kinds: dict[str, type[YuNetDetector | HaarDetector | NoDetector]] = {
+            "yunet": YuNetDetector,
+            "haar": HaarDetector,
+            "none": NoDetector,
+        }
+        self.impl = kinds[self.config.kind](self.config)
         self.wants = self.impl.wants
 
     @property

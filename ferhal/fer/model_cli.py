@@ -83,7 +83,7 @@ def _eval(args: argparse.Namespace) -> int:
         faces = rec(img)
         return faces[0].category if faces else None
 
-    bar = Progress(len(items), "eval", stream=None if not args.quiet else _Null())
+    bar = Progress(len(items), "eval", quiet=args.quiet)
     try:
         ev = run_eval(items, classify, never, frame=args.frame, progress=bar.step)
     finally:
@@ -94,13 +94,6 @@ def _eval(args: argparse.Namespace) -> int:
     js, png = write_outputs(summary, Path(args.out))
     print(f"wrote {js} and {png}")
     return 0
-
-
-class _Null:
-    """A stream that is not a terminal (so the progress bar stays silent)."""
-
-    def isatty(self) -> bool:
-        return False
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -97,7 +97,7 @@ class FerNode:
             scores=face.scores,
             valence=face.valence,
             arousal=face.arousal,
-            face=tuple(int(v) for v in face.box),
+            face=(int(face.box[0]), int(face.box[1]), int(face.box[2]), int(face.box[3])),
             frame=int(frame_msg.seq),
             raw=raw,
         )

@@ -11,13 +11,20 @@ class Progress:
     """``step()`` once per item; on a tty the bar is redrawn at most every ``interval`` seconds and ended with
     a newline by ``close()``; elsewhere (logs, pipes) nothing is written."""
 
-    def __init__(self, total: int, label: str = "", stream: TextIO | None = None, interval: float = 0.1) -> None:
+    def __init__(
+        self,
+        total: int,
+        label: str = "",
+        stream: TextIO | None = None,
+        interval: float = 0.1,
+        quiet: bool = False,
+    ) -> None:
         self.total = max(0, total)
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.interval = interval
         self.done = 0
-        self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.enabled = not quiet and bool(getattr(self.stream, "isatty", lambda: False)())
         self._last = float("-inf")
 
     def line(self) -> str:

@@ -71,7 +71,7 @@ class Recognizer:
         img = to_image(image)
         grey = img.grey() if self.detector.wants == "grey" or self.model.info.color == "grey" else None
         t1 = time.perf_counter()
-        found = self.detector.detect(grey if self.detector.wants == "grey" else _bgr(img))
+        found = self.detector.detect(_bgr(img) if self.detector.wants == "bgr" or grey is None else grey)
         boxes = [d.box for d in found]
         angles = None
         if self.align and any(d.landmarks for d in found):
