@@ -214,3 +214,12 @@ def test_slivers_and_tiny_images_give_no_face_not_a_crash(rec, kind, shape):
     r = Recognizer(rec.model, FaceDetector(DetectorConfig(kind=kind)))
     faces = r(np.zeros(shape, np.uint8))
     assert faces == [] if kind != "none" else [f.box for f in faces] == [(0, 0, shape[1], shape[0])]
+
+
+def test_esr9_descriptor_crops_the_box_as_it_is_in_fractions():
+    from ferhal.fer.descriptor import load_descriptor
+
+    info = load_descriptor("esr9", scores="logits", affect="affect")
+    assert info.crop_margin == 0.0 and not info.crop_square
+    assert info.to_props()["ferhal.crop_margin"] == "0" and "ferhal.crop_pad" not in info.to_props()
+    assert margin_region((10, 20, 30, 40), info, 100, 100) == (10, 20, 40, 60)
