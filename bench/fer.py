@@ -1,12 +1,13 @@
 """FER runner benchmark: frames/s and time per stage at 320x240 and 640x480, per model and thread count.
 
 Stages per frame: decode (JPEG -> pixels, grey), detect (YuNet, the default; Haar as the peer), infer
-(crop + one batched ONNX run + rules), encode (the ExpressionMessage to CBOR for publishing). Models: the shipped mini-Xception, and the ESR-9 graph
-built from made-up weights of the real shapes (the real branch weights cannot be had here). Peers measured in
-the same run: the camera rates to keep up with (iCub 320x240 at 30 fps, Pepper 640x480 at 24 fps),
-mini-Xception vs ESR-9, and face detection on the whole-factor downscaled copy vs at full size.
+(crop + one batched ONNX run + rules), encode (the ExpressionMessage to CBOR for publishing). Models: the
+shipped mini-Xception, and the ESR-9 graph built from made-up weights of the real shapes (the real branch
+weights cannot be had here). Peers measured in the same run: Haar beside YuNet (and YuNet on a smaller copy)
+against issue 20's fps goals, the camera rates to keep up with (iCub 320x240 at 30 fps, Pepper 640x480 at
+24 fps), mini-Xception vs ESR-9, and face detection on the whole-factor downscaled copy vs at full size.
 
-    python bench/fer.py [--frames 60]
+    python bench/fer.py [--frames 60] [--detectors-only]
 """
 
 from __future__ import annotations
