@@ -92,7 +92,8 @@ def child_args(comp: Component, broker: str, node: str, quiet: bool,
         return args + (["--loop"] if o["loop"] else []) + q + ["--", o["source"]]
     if comp.kind == "fer":
         return [f"--broker={broker}", f"--model={o['model']}", f"--input={o['input']}", f"--output={o['output']}",
-                f"--threads={o['threads']}", f"--node={_child_node(node, comp)}"] + q
+                f"--threads={o['threads']}", f"--detector={o['detector']}", f"--track={o['track']}",
+                f"--node={_child_node(node, comp)}"] + q
     if comp.kind == "driver":
         plugin = driver_plugin(comp)
         args = [f"--broker={broker}", f"--node={_child_node(node, comp)}"]
