@@ -23,7 +23,10 @@ def _fer_args(keys: str) -> list[str]:
 
 
 def _opt(args: list[str], name: str) -> str:
-    return args[args.index(name) + 1]
+    """The value of ``--name=value`` in a child's command line (the runner joins each value to its flag)."""
+    values = [a.split("=", 1)[1] for a in args if a.startswith(name + "=")]
+    assert len(values) == 1, args
+    return values[0]
 
 
 def test_defaults_are_yunet_and_largest():
