@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from enum import IntEnum
-
+from .enums import ReadableIntEnum
 from .errors import FerhalError
 
 
-class Expression(IntEnum):
+class Expression(ReadableIntEnum):
     """A facial-expression category; the integer value is the wire code (PROTOCOL.md §1)."""
 
     NEUTRAL = 0

@@ -12,11 +12,11 @@ import re
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from enum import IntEnum
 from numbers import Real
 from typing import Any, ClassVar
 
 from .categories import Expression
+from .enums import ReadableIntEnum
 from .cbor import UINT64_MAX, round_half
 from .errors import ProtocolError
 
@@ -26,7 +26,7 @@ MAX_DETAIL_BYTES = 256
 _SOURCE_RE = re.compile(rb"[a-z0-9_.\-]{1,32}")
 
 
-class Kind(IntEnum):
+class Kind(ReadableIntEnum):
     """Message kinds (key 0)."""
 
     EXPRESSION = 1
@@ -34,7 +34,7 @@ class Kind(IntEnum):
     STATUS = 3
 
 
-class Encoding(IntEnum):
+class Encoding(ReadableIntEnum):
     """Frame image encodings (key 22)."""
 
     JPEG = 0
@@ -57,7 +57,7 @@ class Encoding(IntEnum):
 _CHANNELS = {Encoding.JPEG: 0, Encoding.PNG: 0, Encoding.BGR8: 3, Encoding.RGB8: 3, Encoding.MONO8: 1}
 
 
-class State(IntEnum):
+class State(ReadableIntEnum):
     """Node states (key 30)."""
 
     OFFLINE = 0
