@@ -1,9 +1,11 @@
-"""Shared fixtures: real brokers on free loopback ports (mosquitto always, ferhal-broker once it exists), helpers."""
+"""Shared fixtures: real brokers on free loopback ports (mosquitto always, ferhal-broker once it exists), helpers,
+and the skip gate: a skip that is not on SKIP_ALLOW (or in an area FERHAL_CI_ALLOW_SKIP names) fails the run."""
 
 from __future__ import annotations
 
 import getpass
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -15,6 +17,104 @@ from pathlib import Path
 import pytest
 
 MOSQUITTO = "/usr/sbin/mosquitto"
+
+# --------------------------------------------------------------------------- the skip gate
+
+#: The skips a full run on a fresh machine (after .ci/run's installs) is expected to have:
+#: (test id pattern, reason pattern, why it is acceptable). Any other skip is a failure.
+SKIP_ALLOW: list[tuple[str, str, str]] = [
+    (r"tests/fer/test_esr9_export\.py::test_real_base_file_loads_and_exports",
+     r"real ESR-9 base weights not at",
+     "the ESR-9 weights may not be redistributed; set FERHAL_ESR9_DIR to a copy you obtained"),
+    (r"tests/broker/test_robustness\.py::test_malformed_packet_closes_only_that_connection\[.*"
+     r"(puback-too-long|pingreq-with-body)",
+     r"tolerates",
+     "mosquitto tolerates these packets and the spec has no MUST-close for them: checked on ferhal only"),
+]
+ALLOW_ENV = "FERHAL_CI_ALLOW_SKIP"
+
+
+def _allowed_areas() -> list[str]:
+    return [a.strip() for a in os.environ.get(ALLOW_ENV, "").split(",") if a.strip()]
+
+
+def _in_area(nodeid: str, area: str) -> bool:
+    """True if ``area`` is a folder of the test's path or a ``_``-separated word of its file name."""
+    path = nodeid.split("::", 1)[0]
+    parts = path.split("/")
+    return area in parts[:-1] or area in Path(parts[-1]).stem.split("_")
+
+
+def _skip_verdict(nodeid: str, reason: str) -> str | None:
+    """None if this skip is allowed by SKIP_ALLOW; "env" if only FERHAL_CI_ALLOW_SKIP allows it; else "no"."""
+    for id_re, reason_re, _why in SKIP_ALLOW:
+        if re.search(id_re, nodeid) and re.search(reason_re, reason):
+            return None
+    return "env" if any(_in_area(nodeid, a) for a in _allowed_areas()) else "no"
+
+
+_ENV_ALLOWED: list[str] = []
+_UNEXPECTED_COLLECT: list[str] = []  # module-level skips: failing their collection would stop the whole run
+
+
+def _reason(report: pytest.BaseReport) -> str:
+    lr = report.longrepr
+    if isinstance(lr, tuple) and len(lr) == 3:
+        return str(lr[2])
+    return str(lr)
+
+
+def _unexpected(reason: str) -> str:
+    return (f"unexpected skip ({reason}): not on SKIP_ALLOW in tests/conftest.py; install what it needs, "
+            f"fix it, or allow its area with {ALLOW_ENV}=AREA")
+
+
+def _gate(report: pytest.BaseReport, collecting: bool = False) -> None:
+    if not report.skipped or hasattr(report, "wasxfail"):
+        return
+    reason = _reason(report)
+    verdict = _skip_verdict(report.nodeid, reason)
+    if verdict == "env":
+        _ENV_ALLOWED.append(f"{report.nodeid}: {reason}")
+    elif verdict == "no" and collecting:
+        _UNEXPECTED_COLLECT.append(f"{report.nodeid}: {_unexpected(reason)}")
+    elif verdict == "no":
+        report.outcome = "failed"
+        report.longrepr = _unexpected(reason)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    outcome = yield
+    _gate(outcome.get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector: pytest.Collector) -> Iterator[None]:
+    outcome = yield
+    _gate(outcome.get_result(), collecting=True)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    if _UNEXPECTED_COLLECT and session.exitstatus == 0:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    tr = terminalreporter
+    if _UNEXPECTED_COLLECT:
+        tr.write_sep("=", "unexpected skips (the run fails)", red=True, bold=True)
+        for line in _UNEXPECTED_COLLECT:
+            tr.write_line(f"FAILED {line}", red=True)
+    areas = _allowed_areas()
+    if not areas:
+        return
+    tr.write_sep("!", f"{ALLOW_ENV}={','.join(areas)}: skips in these areas were ALLOWED", red=True, bold=True)
+    for line in _ENV_ALLOWED:
+        tr.write_line(f"  allowed skip: {line}", red=True)
+    if not _ENV_ALLOWED:
+        tr.write_line("  (no test of these areas skipped)")
 
 
 def free_port() -> int:

@@ -21,5 +21,5 @@ def test_repr_and_str_name_the_member() -> None:
 def test_values_stay_integers() -> None:
     assert Expression.HAPPY == 1 and int(Expression.CONTEMPT) == 7
     assert f"{Expression.HAPPY}" == "1" and f"{State.FAULT:d}" == "2"
-    assert "%d" % Expression.SAD == "2"
+    assert "%d" % Expression.SAD == "2"  # noqa: UP031 - the old style, as logging uses it
     assert Expression("happy") is Expression.HAPPY
