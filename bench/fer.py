@@ -33,7 +33,7 @@ TARGETS = {(320, 240): 30.0, (640, 480): 24.0}
 
 
 def made_up_esr9(path: Path) -> Path:
-    """ESR-9 with random weights of the real shapes (HARDWARE.md §4), saved as ONNX."""
+    """ESR-9 with random weights of the real shapes (docs/HARDWARE.md §4), saved as ONNX."""
     import onnx
 
     rng = np.random.default_rng(0)

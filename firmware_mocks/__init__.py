@@ -1,1 +1,1 @@
-"""Mock devices that behave like the hardware (written from HARDWARE.md, importing no driver code)."""
+"""Mock devices that behave like the hardware (written from docs/HARDWARE.md, importing no driver code)."""

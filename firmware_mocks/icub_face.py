@@ -1,6 +1,6 @@
-"""``ferhal-mock icub-face``: an iCub classic face board on a pseudo-terminal (HARDWARE.md §2).
+"""``ferhal-mock icub-face``: an iCub classic face board on a pseudo-terminal (docs/HARDWARE.md §2).
 
-Written from HARDWARE.md alone (it imports no driver code), so a driver tested against it can
+Written from docs/HARDWARE.md alone (it imports no driver code), so a driver tested against it can
 fail for real. The board reads fixed 3-byte commands (``L``/``R``/``M``/``S`` + two uppercase
 hex digits, no terminator), resynchronises on garbage, and sends nothing back. A pty cannot
 carry 7E1 (Linux forces 8N1 on ptys) but keeps the speed the host set, so the mock checks the

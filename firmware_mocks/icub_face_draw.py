@@ -1,6 +1,6 @@
 """Draw an iCub face-board state (eyebrow/mouth bit patterns, eyelid position) as an image or as text.
 
-Pure functions of the state and the segment table in ``icub_face.toml`` (HARDWARE.md §2's
+Pure functions of the state and the segment table in ``icub_face.toml`` (docs/HARDWARE.md §2's
 meanings); no I/O except :func:`write_png`.
 """
 

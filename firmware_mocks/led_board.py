@@ -2,7 +2,7 @@
 
 The board shows one colour per expression category (``led_board.toml``) and reports what it
 shows in a status message: on start, on each change, and every ``--heartbeat`` seconds. It counts
-the frames it cannot use. Written from PROTOCOL.md alone, like firmware would be: its CBOR, COBS
+the frames it cannot use. Written from docs/PROTOCOL.md alone, like firmware would be: its CBOR, COBS
 and CRC code is its own (a small subset), and it imports nothing of ``ferhal.protocol``, so a
 test of a host link against it can fail for real.
 """

@@ -1,8 +1,8 @@
 """A NAOqi ``ALLeds`` mock for Pepper, hosted by libqi on loopback: ``ferhal-mock pepper``.
 
 It keeps every LED's value with fades interpolated in time (naoqi_leds_model), answers the ALLeds
-calls HARDWARE.md §3 lists with NAOqi's overloads, refuses unknown names as NAOqi does, logs every
-call with a timestamp, and can draw the LEDs as a PNG. Written from HARDWARE.md; imports no driver code.
+calls docs/HARDWARE.md §3 lists with NAOqi's overloads, refuses unknown names as NAOqi does, logs every
+call with a timestamp, and can draw the LEDs as a PNG. Written from docs/HARDWARE.md; imports no driver code.
 """
 
 from __future__ import annotations

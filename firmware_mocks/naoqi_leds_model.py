@@ -1,7 +1,7 @@
 """The state of Pepper's LEDs as ALLeds keeps it: every actuator's value, with fades interpolated in time.
 
 Pure (no I/O, no threads): every method takes the time ``now`` (seconds, any monotonic clock).
-Written from HARDWARE.md §3; imports no driver code.
+Written from docs/HARDWARE.md §3; imports no driver code.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""ferhal protocol v1: message types, the CBOR codec and stream framing (PROTOCOL.md).
+"""ferhal protocol v1: message types, the CBOR codec and stream framing (docs/PROTOCOL.md).
 
 This package imports nothing else of ferhal, so firmware tooling can use it alone.
 """

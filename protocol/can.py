@@ -1,4 +1,4 @@
-"""Protocol v1 messages over CAN and CAN FD (PROTOCOL.md §3): one message per ISO-TP transfer.
+"""Protocol v1 messages over CAN and CAN FD (docs/PROTOCOL.md §3): one message per ISO-TP transfer.
 
 python-can provides the bus and can-isotp the ISO 15765-2 transport; both are imported when a
 link is opened, so ``ferhal.protocol`` itself needs neither (install them with ``ferhal[can]``).

@@ -7,7 +7,7 @@ from .errors import FerhalError
 
 
 class Expression(ReadableIntEnum):
-    """A facial-expression category; the integer value is the wire code (PROTOCOL.md §1)."""
+    """A facial-expression category; the integer value is the wire code (docs/PROTOCOL.md §1)."""
 
     NEUTRAL = 0
     HAPPY = 1

@@ -8,7 +8,7 @@ class FerhalError(Exception):
 
 
 class ProtocolError(FerhalError, ValueError):
-    """A message or frame breaks PROTOCOL.md; the text names the key, the value and the rule."""
+    """A message or frame breaks docs/PROTOCOL.md; the text names the key, the value and the rule."""
 
 
 class FramingError(ProtocolError):

@@ -1,4 +1,4 @@
-"""Byte-stream framing (PROTOCOL.md §2): COBS(message + CRC-16/CCITT-FALSE) + 0x00, and a Deframer."""
+"""Byte-stream framing (docs/PROTOCOL.md §2): COBS(message + CRC-16/CCITT-FALSE) + 0x00, and a Deframer."""
 
 from __future__ import annotations
 

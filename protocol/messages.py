@@ -1,7 +1,7 @@
 """Protocol v1 message types: immutable, validated on construction, floats held as the wire's float16.
 
 A message object is always one that encodes: constructing it checks every field against
-PROTOCOL.md and rounds real values to binary16, so ``decode(encode(m)) == m``.
+docs/PROTOCOL.md and rounds real values to binary16, so ``decode(encode(m)) == m``.
 """
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ def check_source(v: Any) -> str:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class _Message:
-    """Fields every message has (PROTOCOL.md §1, common keys)."""
+    """Fields every message has (docs/PROTOCOL.md §1, common keys)."""
 
     kind: ClassVar[Kind]
 

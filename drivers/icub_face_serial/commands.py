@@ -1,4 +1,4 @@
-"""Face-board commands: a part letter and a two-digit hex code, sent as 3 ASCII bytes (HARDWARE.md §2)."""
+"""Face-board commands: a part letter and a two-digit hex code, sent as 3 ASCII bytes (docs/HARDWARE.md §2)."""
 
 from __future__ import annotations
 

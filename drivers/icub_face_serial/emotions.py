@@ -89,7 +89,7 @@ def load_emotions_toml(path: str | Path) -> EmotionTable:
 
 
 def default_emotions() -> EmotionTable:
-    """The bundled table: icub-main's current emotions.ini (HARDWARE.md §2)."""
+    """The bundled table: icub-main's current emotions.ini (docs/HARDWARE.md §2)."""
     text = resources.files(__package__).joinpath("emotions.toml").read_text(encoding="utf-8")
     return emotions_from_toml(tomllib.loads(text), "the bundled emotions.toml")
 

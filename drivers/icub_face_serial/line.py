@@ -23,7 +23,7 @@ _PARITIES = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARIT
 
 @dataclass(frozen=True)
 class LineSettings:
-    """How the host drives the line; defaults are the classic face board's (HARDWARE.md §2)."""
+    """How the host drives the line; defaults are the classic face board's (docs/HARDWARE.md §2)."""
 
     baudrate: int = 9600
     bytesize: int = 7

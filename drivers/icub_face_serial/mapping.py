@@ -94,7 +94,7 @@ def faces_from_toml(data: Mapping[str, object], source: str) -> dict[Expression,
 
 
 def default_mapping() -> FaceMapping:
-    """The bundled mapping (the reference robot interface's, HARDWARE.md §2)."""
+    """The bundled mapping (the reference robot interface's, docs/HARDWARE.md §2)."""
     text = resources.files(__package__).joinpath("mapping.toml").read_text(encoding="utf-8")
     source = "the bundled mapping.toml"
     return FaceMapping(faces_from_toml(tomllib.loads(text), source), source)

@@ -20,7 +20,7 @@ from .core import LedCall, LedConfig, LedPlanner
 
 log = logging.getLogger("ferhal.drivers.pepper_leds")
 
-#: protocol v1 status states (PROTOCOL.md): offline, online, fault
+#: protocol v1 status states (docs/PROTOCOL.md): offline, online, fault
 OFFLINE, ONLINE, FAULT = 0, 1, 2
 NAOQI_PORT = 9559
 SERVICE = "ALLeds"

@@ -13,7 +13,7 @@ from ferhal.errors import ConfigError
 
 from .palette import Palette
 
-#: eyes and shoulders (HARDWARE.md §3); the ears are blue-only, so a colour means little there
+#: eyes and shoulders (docs/HARDWARE.md §3); the ears are blue-only, so a colour means little there
 DEFAULT_GROUPS: tuple[str, ...] = ("FaceLeds", "ChestLeds")
 #: seconds; the reference interface's fade
 DEFAULT_FADE = 0.5

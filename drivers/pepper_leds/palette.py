@@ -13,7 +13,7 @@ from ferhal.protocol.categories import Expression
 
 from ferhal.errors import ConfigError
 
-#: the package data file holding HARDWARE.md's palette
+#: the package data file holding docs/HARDWARE.md's palette
 DEFAULT_PALETTE_RESOURCE = "palette.toml"
 
 _MAX_RGB = 0xFFFFFF
@@ -75,7 +75,7 @@ class Palette(Mapping[Expression, int]):
 
     @classmethod
     def default(cls) -> Palette:
-        """HARDWARE.md's palette, from the package's ``palette.toml``."""
+        """docs/HARDWARE.md's palette, from the package's ``palette.toml``."""
         text = resources.files(__package__).joinpath(DEFAULT_PALETTE_RESOURCE).read_text("utf-8")
         return cls._from_toml_text(text, f"<package {DEFAULT_PALETTE_RESOURCE}>", base=None)
 

@@ -1,4 +1,4 @@
-"""Topic names of PROTOCOL.md §4 and the MQTT topic/filter rules, checked before anything is sent."""
+"""Topic names of docs/PROTOCOL.md §4 and the MQTT topic/filter rules, checked before anything is sent."""
 
 from __future__ import annotations
 

@@ -13,7 +13,7 @@ Box = tuple[int, int, int, int]  # x, y, w, h
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """The reference run's settings (HARDWARE.md §4) plus the width detection runs at."""
+    """The reference run's settings (docs/HARDWARE.md §4) plus the width detection runs at."""
 
     cascade: str = "haarcascade_frontalface_default.xml"
     scale_factor: float = 1.2

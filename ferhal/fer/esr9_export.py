@@ -1,7 +1,7 @@
 """ESR-9's original PyTorch weights (shared base + nine branches) -> one ONNX graph with nine heads.
 
 torch is used only to read the .pt state dicts (the base file is the legacy pre-zip pickle format);
-the graph itself is built from the numpy weights with onnx.helper (HARDWARE.md §4).
+the graph itself is built from the numpy weights with onnx.helper (docs/HARDWARE.md §4).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ import numpy as np
 
 from ferhal.protocol.errors import ProtocolError
 
-# protocol v1 frame encodings (PROTOCOL.md §1, key 22)
+# protocol v1 frame encodings (docs/PROTOCOL.md §1, key 22)
 JPEG, PNG, BGR8, RGB8, MONO8 = 0, 1, 2, 3, 4
 _CHANNELS = {BGR8: 3, RGB8: 3, MONO8: 1}
 _ORDER = {BGR8: "bgr", RGB8: "rgb", MONO8: "grey"}

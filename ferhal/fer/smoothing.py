@@ -1,4 +1,4 @@
-"""Temporal smoothing of per-frame categories: the reference robot filter (HARDWARE.md §1)."""
+"""Temporal smoothing of per-frame categories: the reference robot filter (docs/HARDWARE.md §1)."""
 
 from __future__ import annotations
 

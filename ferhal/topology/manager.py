@@ -2,7 +2,7 @@
 
 Each node whose topology gives it a ``manager`` runs one instance in its own role. The
 publisher's instance takes the FER output, applies the reference robot-side filter (the mode of
-the last N = 6 categories if it occurs at least 3 times, else Neutral; HARDWARE.md §1) and, only
+the last N = 6 categories if it occurs at least 3 times, else Neutral; docs/HARDWARE.md §1) and, only
 when the smoothed category changes, *decides*: the decision is a mirrored result, received by
 every other instance. Each instance then publishes the decision to its own output topics
 (retained, so a driver that restarts shows the current expression at once).

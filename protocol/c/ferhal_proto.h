@@ -1,6 +1,6 @@
 /*
  * ferhal protocol v1 for firmware: a strict CBOR codec for the three message kinds and the
- * byte-stream framing (COBS + CRC-16/CCITT-FALSE), as PROTOCOL.md specifies.
+ * byte-stream framing (COBS + CRC-16/CCITT-FALSE), as docs/PROTOCOL.md specifies.
  *
  * C99; no dynamic memory; uses nothing from libc beyond <stdint.h>, <stddef.h> and <string.h>;
  * no recursion. Decoded strings and frame data point into the caller's buffer (no copy).

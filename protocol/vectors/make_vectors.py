@@ -91,7 +91,7 @@ VALID = [
                              "detail": "arrêt demandé"}),
 ]
 
-# Not deterministic encodings, but decoders MUST accept them (PROTOCOL.md §1).
+# Not deterministic encodings, but decoders MUST accept them (docs/PROTOCOL.md §1).
 # (name, hex, the message they decode to)
 ACCEPTED = [
     ("single-float-confidence",

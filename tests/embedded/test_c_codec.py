@@ -125,7 +125,7 @@ def test_encode_matches_python_for_a_large_frame(driver, to_fields) -> None:
 
 
 def test_map_keys_must_be_unsigned_integers(driver) -> None:
-    """PROTOCOL.md: a map with unsigned-integer keys. true or 1.0 in place of the key 1 is refused
+    """docs/PROTOCOL.md: a map with unsigned-integer keys. true or 1.0 in place of the key 1 is refused
     where it stands, by both codecs (Python equates True and 1.0 with 1, so it must check the type)."""
     from ferhal.protocol import ProtocolError, decode
 

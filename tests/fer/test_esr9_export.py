@@ -84,7 +84,7 @@ def _block(x, sd, layers):
 
 
 def torch_forward(base, branches, x):
-    """ESR-9 as HARDWARE.md §4 describes it, in torch, independent of the exporter."""
+    """ESR-9 as docs/HARDWARE.md §4 describes it, in torch, independent of the exporter."""
     with torch.no_grad():
         shared = _block(x, base, BASE_LAYERS)
         logits, affect = [], []
@@ -153,7 +153,7 @@ def test_real_base_file_loads_and_exports(tmp_path):
 
 
 def test_recognizer_with_the_exported_ensemble(esr9, faces_dir):
-    """Votes and mean affect from the recogniser equal the HARDWARE.md §4 rules applied to torch's outputs."""
+    """Votes and mean affect from the recogniser equal the docs/HARDWARE.md §4 rules applied to torch's outputs."""
     import cv2
 
     from ferhal.fer import Recognizer

@@ -1,4 +1,4 @@
-"""The ensemble vote and temporal smoothing rules (HARDWARE.md §1, §4) on hand-made inputs."""
+"""The ensemble vote and temporal smoothing rules (docs/HARDWARE.md §1, §4) on hand-made inputs."""
 
 from __future__ import annotations
 

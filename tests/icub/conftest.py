@@ -12,7 +12,7 @@ from ferhal.firmware_mocks.icub_face import IcubFaceMock
 
 import ferhal
 
-#: HARDWARE.md §2, "Category -> face", with the emotion table filled in (the spec, written out by hand)
+#: docs/HARDWARE.md §2, "Category -> face", with the emotion table filled in (the spec, written out by hand)
 SPEC_FACES: dict[str, list[str]] = {
     "neutral": ["L02", "R02", "M08"],
     "happy": ["L02", "R02", "M0B", "S70"],
@@ -92,7 +92,7 @@ def wait_until() -> Callable[..., bool]:
 
 @pytest.fixture
 def spec_faces() -> dict[str, list[str]]:
-    """HARDWARE.md's category -> commands table."""
+    """docs/HARDWARE.md's category -> commands table."""
     return {k: list(v) for k, v in SPEC_FACES.items()}
 
 

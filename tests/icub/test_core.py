@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from ferhal import ConfigError, Expression, FerhalError
 
-# HARDWARE.md §2's emotion table, written out from the document
+# docs/HARDWARE.md §2's emotion table, written out from the document
 SPEC_TABLE = {
     "neu": ("02", "02", "08", "38"), "ta1": ("**", "**", "08", "**"), "ta2": ("**", "**", "16", "**"),
     "hap": ("02", "02", "0B", "70"), "sad": ("02", "02", "38", "38"), "sur": ("08", "08", "16", "38"),

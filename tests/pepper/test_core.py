@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from ferhal import ConfigError, Expression, FerhalError
 
-# HARDWARE.md §3, the reference interface's palette
+# docs/HARDWARE.md §3, the reference interface's palette
 HARDWARE_PALETTE = {
     Expression.NEUTRAL: 0xFFFFFF,
     Expression.HAPPY: 0x00FF00,

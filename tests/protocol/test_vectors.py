@@ -20,7 +20,7 @@ SCHEMAS = {kind: pycddl.Schema(f"root = {kind}\n" + CDDL) for kind in ("expressi
 
 
 def test_spec_example_bytes() -> None:
-    """PROTOCOL.md's example encodes to exactly the bytes shown, unframed and framed."""
+    """docs/PROTOCOL.md's example encodes to exactly the bytes shown, unframed and framed."""
     from ferhal.protocol import ExpressionMessage
 
     from ferhal import Expression
