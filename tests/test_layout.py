@@ -9,8 +9,8 @@ dependencies come from this test environment's site-packages, without its own co
 from __future__ import annotations
 
 import json
-import re
 import os
+import re
 import shutil
 import subprocess
 import sys
