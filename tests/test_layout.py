@@ -8,6 +8,7 @@ dependencies come from this test environment's site-packages, without its own co
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
 import re
@@ -62,6 +63,7 @@ def _deps_dir(tmp: Path) -> Path:
 
 
 def _pip(*args: str, cwd: Path) -> None:
+    # --ignore-installed: pip would otherwise uninstall this environment's own ferhal before a --prefix install
     r = subprocess.run([sys.executable, "-m", "pip", "-q", *args, "--no-deps", "--no-build-isolation",
                         "--disable-pip-version-check", "--no-index"], cwd=cwd, capture_output=True, text=True,
                        timeout=300)
@@ -99,10 +101,11 @@ def installs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
         names = zf.namelist()
         zf.extractall(unpacked)
     plain = tmp / "plain"
-    _pip("install", "--target", str(plain), str(src), cwd=tmp)
+    _pip("install", "--ignore-installed", "--target", str(plain), str(src), cwd=tmp)
     editable = tmp / "editable"
-    _pip("install", "--prefix", str(editable), "-e", str(src), cwd=tmp)
+    _pip("install", "--ignore-installed", "--prefix", str(editable), "-e", str(src), cwd=tmp)
     rel = Path(sysconfig.get_path("purelib", vars={"base": str(editable), "platbase": str(editable)}))
+    assert importlib.metadata.distribution("ferhal").locate_file(""), "the test environment lost its ferhal"
     return {
         "src": src, "wheel_names": names,
         "wheel": (_walk(deps, first=[unpacked], cwd=tmp), unpacked),
