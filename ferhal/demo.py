@@ -1,20 +1,22 @@
 """``ferhal demo``: the whole scenario on one machine, with no hardware.
 
-It starts the broker, a camera over the bundled public-domain face photographs (or ``--source``),
-the FER runner, the mirrored manager on the nodes PC:A, PC:ICUB and PC:PEPPER, the iCub driver on
-a face-board mock (a real pty) and the Pepper driver on a NAOqi mock (real libqi on loopback),
-exactly as ``ferhal run`` would on separate machines. It shows a live table, writes the mocks'
-pictures, and ends with a summary (also written to ``OUT/summary.json``).
+It runs the broker (on ``--port``, default any free port), and as ``ferhal run`` would on separate
+machines a camera over the bundled public-domain face photographs (or ``--source``), the FER runner,
+the mirrored manager on the nodes PC:A, PC:ICUB and PC:PEPPER, the iCub driver on a face-board mock
+(a real pty) and the Pepper driver on a NAOqi mock (real libqi on loopback). It shows a live table,
+writes the mocks' pictures and every node's log (``OUT/logs/``), and ends with a summary (also in
+``OUT/summary.json``). A component that fails is named at once, with why, and the exit is non-zero.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import errno
 import json
 import logging
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -27,7 +29,8 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
-from ferhal.errors import FerhalError
+from ferhal.errors import ConfigError, FerhalError
+from ferhal.outdir import open_log, prepare_dir, remove_matching, write_file
 from ferhal.protocol import Expression, ExpressionMessage, StatusMessage, now_us
 
 log = logging.getLogger("ferhal.demo")
@@ -35,13 +38,10 @@ log = logging.getLogger("ferhal.demo")
 NODES = ("pc-a", "s-1", "pc-icub", "pc-pepper", "pc-webcam")
 ROBOTS = ("icub", "pepper")
 PHOTOS = ("astronaut.png", "grace_hopper.jpg")
-
-
-def free_port() -> int:
-    """A TCP port free on loopback a moment ago."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+#: what a run writes into OUT (and removes at its start, so runs never mix); logs go to OUT/logs/
+OUT_FILES = ("summary.json", "icub-*.png", "pepper-*.png", "pepper.png", ".*.tmp")
+#: seconds the camera has to deliver its first frame before the demo says it failed
+FIRST_FRAME_TIMEOUT = 45.0
 
 
 def percentile(sorted_values: list[float], q: float) -> float:
@@ -164,8 +164,14 @@ class Monitor:
         self.snapshots: list[str] = []
         self._pepper_calls = 0
         self._icub_last: tuple[int, int, int] | None = None
+        self.frames = 0
         bus.subscribe("ferhal/expressions/+", self._on_expression)
         bus.subscribe("ferhal/status/#", self._on_status)
+        bus.subscribe("ferhal/frames/webcam", self._on_frame, raw=True)
+
+    def _on_frame(self, topic: str, payload: bytes) -> None:
+        with self._lock:
+            self.frames += 1
 
     def _on_expression(self, topic: str, msg: Any) -> None:
         if not isinstance(msg, ExpressionMessage):
@@ -217,16 +223,11 @@ class Monitor:
                     self._snapshot(name, e)
 
     def _snapshot(self, robot: str, e: Expression) -> None:
-        path = self.out / f"{robot}-{e.name.lower()}.png"
+        name = f"{robot}-{e.name.lower()}.png"
         try:
-            if robot == "icub":
-                self.icub.write_png(path)
-            else:
-                self.pepper.save_png(path)
-            if str(path) not in self.snapshots:
-                self.snapshots.append(str(path))
+            save_picture(self.out, name, self.icub.render() if robot == "icub" else self.pepper.render())
         except Exception as exc:  # a picture is a nicety; the demo goes on
-            log.debug("no snapshot %s: %s", path, exc)
+            log.warning("no picture %s: %s", name, exc)
 
     def table(self, elapsed: float) -> str:
         """The live table, as text."""
@@ -262,28 +263,51 @@ class Monitor:
             mlat = sorted(self.model_latency_ms)
             model_lat = {"p50": round(statistics.median(mlat), 1) if mlat else None,
                          "p99": round(percentile(mlat, 99), 1) if mlat else None, "n": len(mlat)}
+            pictures = sorted(str(self.out / n) for n in os.listdir(self.out)
+                              if n.endswith(".png") and not n.startswith("."))
             return {"seconds": round(seconds, 1), "robots": robots, "model_expressions": self.model_msgs,
-                    "model_latency_ms": model_lat,
-                    "model_raw": dict(self.raw_seen), "status": dict(self.status), "pictures": self.snapshots}
+                    "frames": self.frames, "model_latency_ms": model_lat,
+                    "model_raw": dict(self.raw_seen), "status": dict(self.status), "pictures": pictures}
+
+
+def save_picture(folder: Path, name: str, image: Any) -> None:
+    """Encode a BGR image as PNG and write it safely into the output folder."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise FerhalError(f"cannot encode {name}")
+    write_file(folder, name, buf.tobytes())
 
 
 # --------------------------------------------------------------------------- running it
+
+class DemoFailed(FerhalError):
+    """A component of the demo failed: the message names it and why; ``code`` is the exit status."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
+
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``ferhal demo`` argument parser."""
     p = argparse.ArgumentParser(prog="ferhal demo", description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=20.0, help="how long to run (default 20)")
     p.add_argument("--out", default="ferhal-demo",
-                   help="where the pictures and summary.json go (default ./ferhal-demo)")
+                   help="where the pictures, summary.json and logs/ go; a folder of yours that only you may "
+                        "write (default ./ferhal-demo)")
     p.add_argument("--source", default=None,
                    help="camera source: default the bundled photographs; 0 for a webcam, or a file, folder, URL")
+    p.add_argument("--port", type=int, default=0,
+                   help="the broker's port on 127.0.0.1 (default 0: any free port, printed at the start)")
     p.add_argument("--fps", type=float, default=10.0, help="camera frames per second (default 10)")
     p.add_argument("--camera-size", default="640x480", metavar="WxH",
                    help="the camera's frame size (default 640x480, Pepper's; the model gets 320x240)")
     p.add_argument("--hold", type=float, default=3.0, help="seconds each bundled photo is shown (default 3)")
     p.add_argument("--no-table", action="store_true", help="print a line per second instead of a live table")
-    p.add_argument("-v", "--verbose", action="store_true")
-    p.add_argument("-q", "--quiet", action="store_true", help="print only the summary")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging (default off)")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only the summary (default off)")
     return p
 
 
@@ -294,6 +318,9 @@ def main(argv: list[str]) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if args.seconds <= 0 or args.fps <= 0 or args.hold <= 0:
         print("ferhal demo: --seconds, --fps and --hold must be positive", file=sys.stderr)
+        return 2
+    if not 0 <= args.port <= 65535:
+        print(f"ferhal demo: --port {args.port}: must be 0..65535 (0: any free port)", file=sys.stderr)
         return 2
     try:
         cam_w, cam_h = (int(x) for x in args.camera_size.lower().split("x"))
@@ -306,45 +333,128 @@ def main(argv: list[str]) -> int:
     args.cam_w, args.cam_h = cam_w, cam_h
     out = Path(args.out)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"ferhal demo: cannot create --out {out}: {exc}", file=sys.stderr)
+        prepare_dir(out)
+        logs = prepare_dir(out / "logs", "--out logs folder")
+        if args.source is not None:
+            check_source(args.source)
+    except ConfigError as exc:
+        print(f"ferhal demo: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with tempfile.TemporaryDirectory(prefix="ferhal-demo-") as tmp:
         try:
-            return _run(args, out, Path(tmp), stop)
+            return _run(args, out, logs, Path(tmp), stop)
+        except DemoFailed as exc:
+            print(f"ferhal demo: {exc}", file=sys.stderr)
+            return exc.code
         except FerhalError as exc:
             print(f"ferhal demo: {exc}", file=sys.stderr)
             return 1
 
 
+def check_source(spec: str) -> None:
+    """Open ``--source`` and read one frame now, so a missing webcam or a file that is no image is named at once."""
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")  # OpenCV's own warnings would only repeat ours
+    from ferhal.fer.cam import open_source
+
+    hint = ("give a webcam that exists, an image, a folder of images, a video or a stream URL, "
+            "or leave --source out for the bundled photographs")
+    try:
+        frames = open_source(spec)
+        try:
+            next(frames)
+        except StopIteration:
+            raise ConfigError(f"camera: --source {spec!r} gives no frame (not a readable image or video); "
+                              f"{hint}") from None
+        finally:
+            frames.close()
+    except ConfigError as exc:
+        text = str(exc)
+        raise ConfigError(text if text.startswith("camera:") else f"camera: --source failed: {text}; {hint}") from None
+
+
+class BrokerThread:
+    """ferhal's broker, in this process on its own event loop: the demo knows the port it bound, and that the
+    listener there is its own (never some other program that happens to listen on that port)."""
+
+    def __init__(self, port: int, logfile: Path) -> None:
+        self.port = port
+        self.logfile = logfile
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._broker: Any = None
+        self._thread: threading.Thread | None = None
+        self._handler: logging.Handler | None = None
+
+    def start(self) -> int:
+        """Bind and serve; returns the bound port. DemoFailed (exit 2) when ``--port`` cannot be bound."""
+        from ferhal.broker import Broker, BrokerConfig
+
+        self._handler = logging.StreamHandler(os.fdopen(open_log(self.logfile.parent, self.logfile.name), "a"))
+        self._handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        blog = logging.getLogger("ferhal.broker")
+        blog.addHandler(self._handler)
+        blog.setLevel(logging.INFO)
+        blog.propagate = False
+        self._loop = asyncio.new_event_loop()
+        self._broker = Broker(BrokerConfig(host="127.0.0.1", port=self.port))
+        try:
+            self._loop.run_until_complete(self._broker.start())
+        except OSError as exc:
+            self._loop.close()
+            if exc.errno == errno.EADDRINUSE:
+                raise DemoFailed(f"broker: --port {self.port}: 127.0.0.1:{self.port} is already in use; "
+                                 f"choose another port, or 0 for any free one", 2) from None
+            raise DemoFailed(f"broker: cannot listen on 127.0.0.1:{self.port}: {exc.strerror or exc}", 2) from None
+        self._thread = threading.Thread(target=self._loop.run_forever, name="demo-broker", daemon=True)
+        self._thread.start()
+        return int(self._broker.addresses["mqtt"][1])
+
+    def stop(self) -> None:
+        loop = self._loop
+        if loop is not None and self._thread is not None:
+            try:
+                asyncio.run_coroutine_threadsafe(self._broker.stop(), loop).result(timeout=10)
+            except Exception as exc:  # stopping is best effort; the process ends anyway
+                log.debug("broker stop: %s", exc)
+            loop.call_soon_threadsafe(loop.stop)
+            self._thread.join(timeout=10)
+            loop.close()
+        if self._handler is not None:
+            logging.getLogger("ferhal.broker").removeHandler(self._handler)
+            self._handler.close()
+
+
 class NodeProcess:
-    """One node of the demo as its own ``ferhal run`` process, restarted if it dies."""
+    """One node of the demo as its own ``ferhal run`` process, restarted if it dies; its log is OUT/logs/NODE.log."""
 
     def __init__(self, template: str, node: str, sets: dict[str, str], verbose: bool, logdir: Path) -> None:
         self.node = node
         self.cmd = [sys.executable, "-P", "-m", "ferhal.cli", "run", template, "--node", node,
-                    *(["-v"] if verbose else ["-q"])]
+                    *(["-v"] if verbose else [])]
         for k, v in sets.items():
             self.cmd += ["--set", f"{k}={v}"]
         self.log = logdir / f"{node}.log"
+        self._fd = open_log(logdir, self.log.name)
         self.proc: subprocess.Popen[bytes] | None = None
         self.restarts = 0
 
     def start(self) -> None:
         from ferhal.topology.runner import _die_with_parent
 
-        with open(self.log, "ab") as fh:
-            self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
-                                         preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+        self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=self._fd, stderr=subprocess.STDOUT,
+                                     preexec_fn=_die_with_parent if sys.platform == "linux" else None)
 
     def poll(self) -> None:
-        """Restart the node if it exited (a node killed and started again rejoins)."""
+        """Restart the node if it exited (a node killed and started again rejoins); a configuration error
+        (exit 2) is not restarted: the demo stops and says which node failed and why."""
         if self.proc is not None and self.proc.poll() is not None:
-            log.warning("node %s exited with %s; restarting it (log: %s)", self.node, self.proc.returncode, self.log)
+            code = self.proc.returncode
+            if code == 2:
+                raise DemoFailed(f"node {self.node} stopped with a configuration error: {self.last_lines(1)} "
+                                 f"(log: {self.log})")
+            log.warning("node %s exited with %s; restarting it (log: %s)", self.node, code, self.log)
             self.restarts += 1
             self.start()
 
@@ -357,32 +467,44 @@ class NodeProcess:
                 self.proc.kill()
                 self.proc.wait(timeout=5)
 
+    def close(self) -> None:
+        os.close(self._fd)
+
     def last_lines(self, n: int = 5) -> str:
         try:
-            return "\n".join(self.log.read_text(errors="replace").splitlines()[-n:])
+            lines = [ln for ln in self.log.read_text(errors="replace").splitlines() if ln.strip()]
         except OSError:
             return ""
+        return "\n".join(lines[-n:])
 
 
-def _wait_for_port(port: int, node: NodeProcess, timeout: float) -> None:
-    from ferhal.topology.runner import accepts
+def _verdict(monitor: Monitor, nodes: dict[str, NodeProcess], logs: Path) -> str | None:
+    """Why the run did not do its job (no frames, no expressions, a robot that showed nothing), or None."""
+    st = monitor.status
+    cam = nodes["pc-webcam"]
+    if monitor.frames == 0:
+        return f"camera: no frames arrived on ferhal/frames/webcam; {cam.last_lines(1) or 'see ' + str(cam.log)}"
+    if monitor.model_msgs == 0:
+        fer = st.get("s-1-fer1") or nodes["s-1"].last_lines(1)
+        return (f"model: {monitor.frames} frame(s) in, no expression out (no face found?); fer: {fer}; "
+                f"log: {nodes['s-1'].log}")
+    for robot in ROBOTS:
+        if not monitor.views[robot].history:
+            node = nodes[f"pc-{robot}"]
+            return (f"{robot}: the device showed nothing; driver: "
+                    f"{st.get(f'pc-{robot}-driver1') or node.last_lines(1)}; log: {node.log}")
+    return None
 
-    deadline = time.monotonic() + timeout
-    while not accepts("127.0.0.1", port):
-        if node.proc is not None and node.proc.poll() is not None:
-            raise FerhalError(f"node {node.node} exited with {node.proc.returncode}:\n{node.last_lines()}")
-        if time.monotonic() > deadline:
-            raise FerhalError(f"the broker of node {node.node} did not answer within {timeout:g} s")
-        time.sleep(0.05)
 
-
-def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event) -> int:
+def _run(args: argparse.Namespace, out: Path, logs: Path, work: Path, stop: threading.Event) -> int:
     import ferhal
     from ferhal.firmware_mocks.icub_face import IcubFaceMock
     from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
     from ferhal.topology.model import parse_topology
 
     say = (lambda *a: None) if args.quiet else print
+    remove_matching(out, OUT_FILES)  # an earlier run's pictures never mix with this one's
+    remove_matching(logs, ("*.log",))
     if args.source is None:
         say("preparing the camera's scenes from the bundled photographs (public domain: NASA, US Navy)...")
         prepare_scenes(work / "scenes", args.fps, args.hold)
@@ -395,31 +517,38 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
     def on_icub_change(mock: Any) -> None:
         if monitor is not None:
             monitor.icub_changed(mock)
-        mock.write_png(out / "icub-face.png")
+        try:
+            save_picture(out, "icub-face.png", mock.render())
+        except Exception as exc:  # a picture is a nicety; the demo goes on
+            log.warning("no picture icub-face.png: %s", exc)
 
-    icub_mock = IcubFaceMock(link=tty, on_change=on_icub_change).start()
-    pepper_mock = NaoqiLedsMock(port=free_port(), png_dir=out)
-    pepper_mock.start()
-    broker_port = free_port()
-    template = work / "demo.toml"
-    template.write_bytes((files("ferhal") / "data" / "demo.toml").read_bytes())
-    sets = {
-        "broker_port": str(broker_port), "source": source, "fps": f"{args.fps:g}", "tty": str(tty),
-        "pepper_url": pepper_mock.url, "cam_width": str(args.cam_w), "cam_height": str(args.cam_h),
-    }
-    topo = parse_topology(template.read_text(encoding="utf-8"), str(template), sets)  # fail here, not in a child
-    nodes = [NodeProcess(str(template), n, sets, args.verbose, work) for n in NODES]
+    broker = BrokerThread(args.port, logs / "broker.log")
+    broker_port = broker.start()
+    icub_mock = pepper_mock = None
+    nodes: list[NodeProcess] = []
     bus = None
     started = time.monotonic()
     try:
-        nodes[0].start()  # pc-a runs the broker: wait for it before the others connect
-        _wait_for_port(broker_port, nodes[0], 30)
+        icub_mock = IcubFaceMock(link=tty, on_change=on_icub_change).start()
+        pepper_mock = NaoqiLedsMock(port=0)
+        pepper_url = pepper_mock.start() or pepper_mock.url
+        template = work / "demo.toml"
+        template.write_bytes((files("ferhal") / "data" / "demo.toml").read_bytes())
+        sets = {
+            "broker_port": str(broker_port), "source": source, "fps": f"{args.fps:g}", "tty": str(tty),
+            "pepper_url": pepper_url, "cam_width": str(args.cam_w), "cam_height": str(args.cam_h),
+        }
+        topo = parse_topology(template.read_text(encoding="utf-8"), str(template), sets)  # fail here, not in a child
+        nodes = [NodeProcess(str(template), n, sets, args.verbose, logs) for n in NODES]
+        by_name = {n.node: n for n in nodes}
         bus = ferhal.connect(topo.broker, node="demo")
         monitor = Monitor(bus, icub_mock, pepper_mock, out)
-        for n in nodes[1:]:
+        for n in nodes:
             n.start()
-        say(f"broker {topo.broker}; iCub face board on {icub_mock.path}; Pepper NAOqi at {pepper_mock.url}")
-        say("nodes: " + ", ".join(f"{n.node} (pid {n.proc.pid})" for n in nodes if n.proc is not None))
+        say(f"broker {topo.broker} (watch it: ferhal-echo 'ferhal/#' --broker {topo.broker}); "
+            f"iCub face board on {icub_mock.path}; Pepper NAOqi at {pepper_url}")
+        say("nodes: " + ", ".join(f"{n.node} (pid {n.proc.pid})" for n in nodes if n.proc is not None)
+            + f"; logs in {logs}")
         live = sys.stdout.isatty() and not args.no_table and not args.quiet
         shown_lines = 0
         last_line = 0.0
@@ -429,6 +558,10 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
                 n.poll()
             monitor.poll()
             elapsed = time.monotonic() - started
+            if monitor.frames == 0 and elapsed > FIRST_FRAME_TIMEOUT:
+                cam = by_name["pc-webcam"]
+                raise DemoFailed(f"camera: no frame on ferhal/frames/webcam after {FIRST_FRAME_TIMEOUT:g} s: "
+                                 f"{cam.last_lines(1) or 'nothing logged'} (log: {cam.log})")
             if live:
                 table = monitor.table(elapsed)
                 sys.stdout.write(("\x1b[F\x1b[2K" * shown_lines) + table + "\n")
@@ -448,14 +581,24 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
             bus.close()
         for n in reversed(nodes):
             n.stop()
-        pepper_mock.save_png(out / "pepper.png")
-        pepper_mock.stop()
-        icub_mock.close()
-    if monitor is None:
-        raise FerhalError("the demo stopped before the broker was up")
+            n.close()
+        if pepper_mock is not None:
+            try:
+                save_picture(out, "pepper.png", pepper_mock.render())
+            except Exception as exc:  # a picture is a nicety
+                log.warning("no picture pepper.png: %s", exc)
+            pepper_mock.stop()
+        if icub_mock is not None:
+            icub_mock.close()
+        broker.stop()
     summary = monitor.summary(elapsed)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    failed = None if stop.is_set() else _verdict(monitor, by_name, logs)
+    summary["failed"] = failed
+    write_file(out, "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
     print(_summary_text(summary, out))
+    if failed:
+        print(f"ferhal demo: {failed}", file=sys.stderr)
+        return 1
     return 0
 
 
