@@ -1,6 +1,8 @@
 """``ferhal-cam``: publish FrameMessages from a webcam, video file, RTSP URL, image or folder of images.
 
-The pure parts (opening a source, encoding a frame, pacing) are importable; :func:`main` is the bus shell.
+The pure parts (opening a source, fitting and encoding a frame, pacing) are importable; :func:`main` is the
+bus shell. Its defaults are a topology ``camera``'s (ferhal/topology/schema.toml): 30 fps, native size,
+jpeg quality 85, files and folders looped; a resize keeps the aspect ratio (letterbox) unless ``--fit`` says not.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ log = logging.getLogger("ferhal.cam")
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp"}
 ENCODINGS = {"jpeg": Encoding.JPEG, "png": Encoding.PNG, "bgr8": Encoding.BGR8}
+#: how an image meets another frame size: scaled whole with black bars, scaled to fill and cut, or distorted
+FITS = ("letterbox", "crop", "stretch")
 
 
 def parse_size(text: str) -> tuple[int, int] | None:
@@ -41,7 +45,7 @@ def parse_size(text: str) -> tuple[int, int] | None:
     return w, h
 
 
-def _images(paths: list[Path], loop: bool) -> Iterator[np.ndarray]:
+def _images(paths: list[Path], loop: bool, repeat: int = 1) -> Iterator[np.ndarray]:
     import cv2
 
     while True:
@@ -52,7 +56,8 @@ def _images(paths: list[Path], loop: bool) -> Iterator[np.ndarray]:
                 log.warning("skipping %s: not a readable image", p)
                 continue
             shown += 1
-            yield img
+            for _ in range(max(1, repeat)):
+                yield img
         if not loop or not shown:
             return
 
@@ -83,8 +88,17 @@ def _read(cap, loop: bool) -> Iterator[np.ndarray]:  # noqa: ANN001 - cv2.VideoC
         cap.release()
 
 
-def open_source(spec: str, loop: bool = False) -> Iterator[np.ndarray]:
-    """BGR images from ``spec``: a webcam index (``0``), an image, a folder of images, a video or a URL."""
+def is_image_source(spec: str) -> bool:
+    """True for an image file or a folder (the sources ``--hold`` applies to)."""
+    path = Path(spec)
+    return not spec.isdigit() and (path.is_dir() or path.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def open_source(spec: str, loop: bool = False, repeat: int = 1) -> Iterator[np.ndarray]:
+    """BGR images from ``spec``: a webcam index (``0``), an image, a folder of images, a video or a URL.
+
+    ``repeat``: how many frames each image of an image file or folder is sent for (``--hold`` × fps).
+    """
     if spec.isdigit():
         return _capture(int(spec), loop)
     path = Path(spec)
@@ -94,14 +108,39 @@ def open_source(spec: str, loop: bool = False) -> Iterator[np.ndarray]:
             raise ConfigError(
                 f"source {spec!r}: folder holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})"
             )
-        return _images(files, loop)
+        return _images(files, loop, repeat)
     if path.suffix.lower() in IMAGE_SUFFIXES:
         if not path.is_file():
             raise ConfigError(f"source {spec!r}: no such image file")
-        return _images([path], loop)
+        return _images([path], loop, repeat)
     if "://" not in spec and not path.is_file():
         raise ConfigError(f"source {spec!r}: not a camera index, file, folder or URL")
     return _capture(spec, loop)
+
+
+def fit_image(img: np.ndarray, size: tuple[int, int], fit: str = "letterbox") -> np.ndarray:
+    """``img`` at ``size`` (width, height): ``letterbox`` scales it whole and centres it on black bars,
+    ``crop`` scales it to fill and cuts the centre out, ``stretch`` distorts it to the new shape."""
+    import cv2
+
+    if fit not in FITS:
+        raise ConfigError(f"--fit {fit!r}: must be one of {', '.join(FITS)}")
+    w, h = size
+    ih, iw = img.shape[:2]
+    if (iw, ih) == (w, h):
+        return img
+    if fit == "stretch" or iw * h == ih * w:
+        return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+    scale = min(w / iw, h / ih) if fit == "letterbox" else max(w / iw, h / ih)
+    sw, sh = max(1, round(iw * scale)), max(1, round(ih * scale))
+    scaled = cv2.resize(img, (sw, sh), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+    if fit == "crop":
+        x, y = (sw - w) // 2, (sh - h) // 2
+        return np.ascontiguousarray(scaled[y : y + h, x : x + w])
+    out = np.zeros((h, w) + img.shape[2:], dtype=img.dtype)
+    x, y = (w - sw) // 2, (h - sh) // 2
+    out[y : y + sh, x : x + sw] = scaled
+    return out
 
 
 def make_frame(
@@ -112,13 +151,14 @@ def make_frame(
     seq: int,
     stamp: int,
     size: tuple[int, int] | None = None,
-    quality: int = 80,
+    quality: int = 85,
+    fit: str = "letterbox",
 ) -> FrameMessage:
-    """Resize (if asked) and encode one BGR image as a FrameMessage."""
+    """Fit to ``size`` (if asked; see :func:`fit_image`) and encode one BGR image as a FrameMessage."""
     import cv2
 
-    if size is not None and (img.shape[1], img.shape[0]) != size:
-        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+    if size is not None:
+        img = fit_image(img, size, fit)
     h, w = img.shape[:2]
     if encoding == Encoding.BGR8:
         data = np.ascontiguousarray(img).tobytes()
@@ -169,13 +209,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--topic", default=None, help="frames topic (default ferhal/frames/<camera>)")
     p.add_argument("--fps", type=float, default=30.0, help="target frames per second (default 30)")
-    p.add_argument("--size", default="320x240", help="WIDTHxHEIGHT or 'native' (default 320x240)")
+    p.add_argument("--size", default="native", help="WIDTHxHEIGHT or 'native' (default native)")
+    p.add_argument("--fit", choices=FITS, default="letterbox",
+                   help="how an image meets --size: letterbox keeps the aspect ratio with black bars, crop "
+                        "fills and cuts the edges, stretch distorts (default letterbox)")
     p.add_argument(
         "--encoding", choices=sorted(ENCODINGS), default="jpeg", help="frame encoding (default jpeg)"
     )
-    p.add_argument("--quality", type=int, default=80, help="JPEG quality 1..100 (default 80)")
-    p.add_argument("--loop", action="store_true", help="start files and folders again at the end")
-    p.add_argument("--count", type=int, default=0, help="stop after this many frames (0 = no limit)")
+    p.add_argument("--quality", type=int, default=85, help="JPEG quality 1..100 (default 85)")
+    p.add_argument("--loop", action=argparse.BooleanOptionalAction, default=True,
+                   help="start files and folders again at the end (default on; --no-loop: stop)")
+    p.add_argument("--hold", type=float, default=3.0, metavar="SECONDS",
+                   help="image files and folders: send each image for this long, so the smoothing filter "
+                        "settles on it; 0 = one frame each (default 3)")
+    p.add_argument("--count", type=int, default=0, help="stop after this many frames (default 0 = no limit)")
     p.add_argument("--node", default=None, help="node name for ferhal/status/<node> (default cam-<camera>)")
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
     return p
@@ -195,8 +242,12 @@ def main(argv: list[str] | None = None) -> int:
         size = parse_size(args.size)
         check_topic(topic)  # checked now, not at the first frame
         check_source(args.camera)
-        frames = open_source(args.source, loop=args.loop)
+        if not 0 <= args.hold < float("inf"):
+            raise ConfigError(f"--hold {args.hold}: must be a finite number of seconds >= 0")
         pacer = Pacer(args.fps, stop)
+        images = is_image_source(args.source)
+        repeat = max(1, round(args.hold * args.fps)) if images else 1
+        frames = open_source(args.source, loop=args.loop, repeat=repeat)
         bus = ferhal.connect(args.broker, node=args.node or f"cam-{args.camera}")
     except (FerhalError, OSError, ImportError) as exc:
         print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
@@ -204,6 +255,11 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     seq = sent = 0
+    shape = f"{size[0]}x{size[1]} ({args.fit})" if size else "native size"
+    held = f", each image held {args.hold:g} s" if images else ""
+    quality = f" q{args.quality}" if args.encoding == "jpeg" else ""
+    log.info("%s -> %s at %g fps, %s, %s%s%s, on %s", args.source, topic, args.fps, shape, args.encoding,
+             quality, held, bus.url)  # the URL's str() never shows a password
     try:
         bus.set_status(State.ONLINE, f"{args.source} -> {topic} at {args.fps:g} fps")
         for img in frames:
@@ -216,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
                 stamp=stamp,
                 size=size,
                 quality=args.quality,
+                fit=args.fit,
             )
             bus.publish(topic, msg)
             seq, sent = next_seq(seq), sent + 1

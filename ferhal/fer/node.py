@@ -38,9 +38,14 @@ class FerNode:
         source: str = "esr9",
         smoother: ModeFilter | None = None,
         track: str = "largest",
+        no_face_warning: int = 30,
     ) -> None:
         if track not in TRACKS:
             raise FerhalError(f"track={track!r}: must be one of {', '.join(TRACKS)}")
+        if no_face_warning < 0:
+            raise FerhalError(f"--no-face-warning {no_face_warning}: must be 0 (off) or a number of frames")
+        self.no_face_warning = no_face_warning
+        self._no_face_run = 0  # frames in a row without a face
         self.recognizer = recognizer
         self.source = source
         self.smoother = smoother or ModeFilter()
@@ -78,7 +83,15 @@ class FerNode:
         self._done.append(time.monotonic())
         if not faces:
             self.no_face += 1
+            self._no_face_run += 1
+            if self.no_face_warning and self._no_face_run == self.no_face_warning:
+                log.warning(
+                    "no face in %d frames in a row from %s (%dx%d); is a face in view, large enough "
+                    "(at least 60 px) and upright?", self._no_face_run, getattr(frame_msg, "source", "?"),
+                    frame_msg.width, frame_msg.height,
+                )
             return None
+        self._no_face_run = 0
         face = self._pick(faces, int(frame_msg.width), int(frame_msg.height))
         raw = face.category
         smoothed = self.smoother.update(raw)
@@ -155,7 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=320,
         help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)",
     )
-    p.add_argument("--status-interval", type=float, default=2.0, help="seconds between status updates")
+    p.add_argument("--status-interval", type=float, default=2.0,
+                   help="seconds between status updates (default 2)")
+    p.add_argument("--no-face-warning", type=int, default=30, metavar="N",
+                   help="warn (once per run) when N frames in a row hold no face; 0 = never (default 30)")
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
     return p
 
@@ -186,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
             source=source,
             track=args.track,
             smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)),
+            no_face_warning=args.no_face_warning,
         )
         bus = ferhal.connect(args.broker, node=args.node)
     except (FerhalError, OSError, ImportError) as exc:
