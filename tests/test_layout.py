@@ -176,4 +176,7 @@ def test_every_reference_to_the_contract_documents_points_into_docs() -> None:
             if not m.group(0).endswith(f"docs/{m.group(1)}.md") or "shared" in m.group(0):
                 line = text.count("\n", 0, m.start()) + 1
                 bad.append(f"{path.relative_to(REPO)}:{line}: {m.group(0)}")
+    for doc in sorted((REPO / "docs").glob("*.md")):  # the copies in docs/ refer to each other, never to ../shared
+        text = doc.read_text(encoding="utf-8")
+        bad += [f"docs/{doc.name}: {m.group(0)}" for m in re.finditer(r"\.\./shared/\S*", text)]
     assert bad == [], "\n".join(bad)
