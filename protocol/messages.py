@@ -16,8 +16,8 @@ from numbers import Real
 from typing import Any, ClassVar
 
 from .categories import Expression
-from .enums import ReadableIntEnum
 from .cbor import UINT64_MAX, round_half
+from .enums import ReadableIntEnum
 from .errors import ProtocolError
 
 SEQ_LIMIT = 1 << 32
