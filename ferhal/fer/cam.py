@@ -219,9 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quality", type=int, default=85, help="JPEG quality 1..100 (default 85)")
     p.add_argument("--loop", action=argparse.BooleanOptionalAction, default=True,
                    help="start files and folders again at the end (default on; --no-loop: stop)")
-    p.add_argument("--hold", type=float, default=3.0, metavar="SECONDS",
-                   help="image files and folders: send each image for this long, so the smoothing filter "
-                        "settles on it; 0 = one frame each (default 3)")
+    p.add_argument("--hold", type=float, default=0.0, metavar="SECONDS",
+                   help="image files and folders: send each image for this long (for photos of faces, a few "
+                        "seconds, so the smoothing filter settles on each); 0 = one frame each (default 0)")
     p.add_argument("--count", type=int, default=0, help="stop after this many frames (default 0 = no limit)")
     p.add_argument("--node", default=None, help="node name for ferhal/status/<node> (default cam-<camera>)")
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them

@@ -46,7 +46,7 @@ def test_defaults_are_a_topology_cameras() -> None:
     a = build_parser().parse_args([])
     # ferhal/topology/schema.toml [camera]: fps 30.0, no size (native), format jpeg, quality 85, loop true
     assert (a.fps, a.size, a.encoding, a.quality, a.loop, a.fit, a.hold) == (
-        30.0, "native", "jpeg", 85, True, "letterbox", 3.0)
+        30.0, "native", "jpeg", 85, True, "letterbox", 0.0)
     assert build_parser().parse_args(["--no-loop"]).loop is False
 
 

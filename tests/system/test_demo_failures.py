@@ -132,6 +132,8 @@ def test_full_run_on_a_fixed_port_keeps_logs_and_never_mixes_or_follows_links(tm
     assert summary["pictures"] == present
     assert str(out / "icub-anger.png") not in present  # the earlier run's picture is gone
     assert summary["failed"] is None
+    # both bundled photographs reached the model (each held --hold 3 s): the smile and Grace Hopper's neutral
+    assert {"happy", "neutral"} <= set(summary["model_raw"]), summary["model_raw"]
     logs = sorted(p.name for p in (out / "logs").iterdir())
     assert logs == ["broker.log", "pc-a.log", "pc-icub.log", "pc-pepper.log", "pc-webcam.log", "s-1.log"], logs
     assert not (out / "logs" / "pc-a.log").is_symlink()
