@@ -6,7 +6,6 @@ meanings); no I/O except :func:`write_png`.
 
 from __future__ import annotations
 
-import os
 import tomllib
 from functools import cache
 from importlib import resources
@@ -15,6 +14,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+from .files import replace_file
 
 
 @cache
@@ -130,8 +131,7 @@ def render_text(left: int, right: int, mouth: int, eyelids: int | None) -> str:
 
 def write_png(path: str | Path, image: np.ndarray) -> None:
     """Write ``image`` to ``path`` atomically (a viewer never sees a half-written file)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    if not cv2.imwrite(str(tmp), image):
-        raise OSError(f"cannot write PNG {tmp}")
-    os.replace(tmp, path)
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise OSError(f"cannot encode PNG for {path}")
+    replace_file(path, data.tobytes())  # a private temporary name, then os.replace: links are never followed

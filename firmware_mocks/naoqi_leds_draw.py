@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .files import replace_file
 from .naoqi_leds_model import LedModel
 
 WIDTH, HEIGHT = 480, 320
@@ -56,10 +57,7 @@ def save_png(model: LedModel, t: float, path: str | os.PathLike[str]) -> Path:
     ok, data = cv2.imencode(".png", render(model, t))
     if not ok:
         raise OSError(f"cannot encode PNG for {target}")
-    tmp = target.with_name(f".{target.name}.tmp")
-    tmp.write_bytes(data.tobytes())
-    os.replace(tmp, target)
-    return target
+    return replace_file(target, data.tobytes())  # a private temporary name, then os.replace: links never followed
 
 
 __all__ = ["HEIGHT", "WIDTH", "render", "save_png"]
