@@ -56,7 +56,7 @@ _spent: list[float] = []
 # Runs inside the namespace: loopback up, a broker on the default port, then the block, all under one timeout.
 RUNNER = r"""
 set -u
-ip link set lo up
+"$(command -v ip || echo /usr/sbin/ip)" link set lo up || { echo "test_readme: cannot bring up loopback" >&2; exit 97; }
 ferhal-broker --host 127.0.0.1 --port 1883 -q > "$FERHAL_README_TMP/broker.log" 2>&1 &
 for _ in $(seq 1 200); do
     (exec 3<>/dev/tcp/127.0.0.1/1883) 2>/dev/null && break
