@@ -31,7 +31,7 @@ class Detection:
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """Which detector and its settings; Haar's are the reference run's (HARDWARE.md §4)."""
+    """Which detector and its settings; Haar's are the reference run's (docs/HARDWARE.md §4)."""
 
     kind: str = "yunet"
     cascade: str = "haarcascade_frontalface_default.xml"

@@ -39,9 +39,14 @@ class FerNode:
         source: str = "esr9",
         smoother: ModeFilter | None = None,
         track: str = "largest",
+        no_face_warning: int = 30,
     ) -> None:
         if track not in TRACKS:
             raise FerhalError(f"track={track!r}: must be one of {', '.join(TRACKS)}")
+        if no_face_warning < 0:
+            raise FerhalError(f"--no-face-warning {no_face_warning}: must be 0 (off) or a number of frames")
+        self.no_face_warning = no_face_warning
+        self._no_face_run = 0  # frames in a row without a face
         self.recognizer = recognizer
         self.source = source
         self.smoother = smoother or ModeFilter()
@@ -74,7 +79,15 @@ class FerNode:
         i = self.tracker.update([f.box for f in faces], int(frame_msg.width), int(frame_msg.height))
         if not faces:
             self.no_face += 1
+            self._no_face_run += 1
+            if self.no_face_warning and self._no_face_run == self.no_face_warning:
+                log.warning(
+                    "no face in %d frames in a row from %s (%dx%d); is a face in view, large enough "
+                    "and upright (--detector haar needs at least 60 px)?",
+                    self._no_face_run, getattr(frame_msg, "source", "?"), frame_msg.width, frame_msg.height,
+                )
             return None
+        self._no_face_run = 0
         if i is None:  # the followed face is not seen this frame; others are: wait a few frames for it
             self.hidden += 1
             return None
@@ -179,7 +192,10 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_false",
         help="do not turn tilted faces upright by YuNet's eye landmarks (default: turn them)",
     )
-    p.add_argument("--status-interval", type=float, default=2.0, help="seconds between status updates")
+    p.add_argument("--status-interval", type=float, default=2.0,
+                   help="seconds between status updates (default 2)")
+    p.add_argument("--no-face-warning", type=int, default=30, metavar="N",
+                   help="warn (once per run) when N frames in a row hold no face; 0 = never (default 30)")
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
     return p
 
@@ -209,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
             source=source,
             track=args.track,
             smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)),
+            no_face_warning=args.no_face_warning,
         )
         bus = ferhal.connect(args.broker, node=args.node)
     except (FerhalError, OSError, ImportError) as exc:
