@@ -12,17 +12,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("ferhal.topology.cli", "start one node of a deployment described in a topology file"),
     "encode": ("ferhal.codec_cli", "build a protocol v1 message and print its bytes (hex, framed)"),
     "decode": ("ferhal.codec_cli", "decode protocol v1 bytes (hex, bare or framed) and print the message"),
+    "pub": ("ferhal.pub", "publish one protocol v1 message on the bus (like mosquitto_pub)"),
+    "status": ("ferhal.status_cli", "every node's state, detail and age from the bus (like ros2 node list)"),
 }
 
 
 def main(argv: list[str] | None = None) -> int:
     """Dispatch to the subcommand named by the first argument."""
     args = sys.argv[1:] if argv is None else list(argv)
-    if args[:1] == ["--version"]:
-        from ferhal import __version__
-
-        print(f"ferhal {__version__}")
-        return 0
     return dispatch("ferhal", COMMANDS, args, pass_name=True)
 
 

@@ -8,6 +8,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from ferhal.clihelp import finish
 from ferhal.protocol import (
     Deframer,
     Encoding,
@@ -52,36 +53,67 @@ def _numbers(n: int, cast: Callable[[str], Any], what: str) -> Callable[[str], l
     return parse
 
 
+#: ``--encoding`` names for frames; ``auto`` tells JPEG from PNG by the file's first bytes
+ENCODING_NAMES = ("auto", *(e.name.lower() for e in Encoding))
+
+
+def add_header_arguments(p: argparse.ArgumentParser, source: str = "ferhal") -> None:
+    """The fields every message has: --source, --seq, --stamp."""
+    p.add_argument("--source", default=source,
+                   help="who sends it: 1..32 characters of [a-z0-9_.-] (default %(default)s)")
+    p.add_argument("--seq", type=int, default=0, help="sequence number (default %(default)s)")
+    p.add_argument("--stamp", type=int, default=None, help="microseconds since the epoch (default now)")
+
+
+def add_expression_arguments(p: argparse.ArgumentParser) -> None:
+    """The fields of an expression message (kind 1); only --category is required."""
+    p.add_argument("--category", type=_enum_arg(Expression), required=True, help="name or code, e.g. happy")
+    p.add_argument("--confidence", type=float, help="0..1 (default not sent)")
+    p.add_argument("--scores", type=_numbers(8, float, "numbers"),
+                   help="8 comma-separated probabilities, in category order (default not sent)")
+    p.add_argument("--votes", type=_numbers(8, int, "integers"),
+                   help="8 comma-separated vote counts (default not sent)")
+    p.add_argument("--valence", type=float, help="-1..1 (default not sent)")
+    p.add_argument("--arousal", type=float, help="0..1 (default not sent)")
+    p.add_argument("--face", type=_numbers(4, int, "integers"), help="face box x,y,w,h in pixels (default not sent)")
+    p.add_argument("--frame", type=int, help="seq of the frame it was inferred from (default not sent)")
+    p.add_argument("--raw", type=_enum_arg(Expression), help="per-frame category before smoothing (default not sent)")
+
+
+def add_status_arguments(p: argparse.ArgumentParser) -> None:
+    """The fields of a status message (kind 3)."""
+    p.add_argument("--state", type=_enum_arg(State), required=True, help="offline, online or fault")
+    p.add_argument("--detail", help="free text, at most 256 UTF-8 bytes (default not sent)")
+
+
 def _encode_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="ferhal encode", description="Build a protocol v1 message and print it.")
-    ap.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--source", default="ferhal", help="1..32 characters of [a-z0-9_.-] (default ferhal)")
-    common.add_argument("--seq", type=int, default=0, help="sequence number (default 0)")
-    common.add_argument("--stamp", type=int, default=None, help="microseconds since the epoch (default now)")
-    common.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    sub = ap.add_subparsers(dest="kind", required=True)
-    e = sub.add_parser("expression", parents=[common], help="an expression message (kind 1)")
-    e.add_argument("--category", type=_enum_arg(Expression), required=True, help="name or code, e.g. happy")
-    e.add_argument("--confidence", type=float)
-    e.add_argument("--scores", type=_numbers(8, float, "numbers"), help="8 comma-separated probabilities")
-    e.add_argument("--votes", type=_numbers(8, int, "integers"), help="8 comma-separated vote counts")
-    e.add_argument("--valence", type=float)
-    e.add_argument("--arousal", type=float)
-    e.add_argument("--face", type=_numbers(4, int, "integers"), help="x,y,w,h")
-    e.add_argument("--frame", type=int, help="seq of the frame it was inferred from")
-    e.add_argument("--raw", type=_enum_arg(Expression), help="per-frame category before smoothing")
-    s = sub.add_parser("status", parents=[common], help="a status message (kind 3)")
-    s.add_argument("--state", type=_enum_arg(State), required=True, help="offline, online or fault")
-    s.add_argument("--detail")
-    f = sub.add_parser("frame", parents=[common], help="a frame message (kind 2) from an image file")
-    f.add_argument("image", help="a JPEG or PNG file, sent as is")
-    f.add_argument("--width", type=int, required=True)
-    f.add_argument("--height", type=int, required=True)
-    return ap
+    sub = ap.add_subparsers(dest="kind", required=True, metavar="KIND")
+    e = sub.add_parser("expression", help="an expression message (kind 1)",
+                       description="Build an expression message (kind 1) and print it.")
+    add_expression_arguments(e)
+    s = sub.add_parser("status", help="a status message (kind 3)", description="Build a status message (kind 3).")
+    add_status_arguments(s)
+    f = sub.add_parser("frame", help="a frame message (kind 2) from an image file",
+                       description="Build a frame message (kind 2) from an image file, checked against its header.")
+    f.add_argument("image", help="a JPEG or PNG file (sent as is), or raw pixels with --encoding bgr8|rgb8|mono8")
+    f.add_argument("--width", type=int, required=True, help="image width in pixels, checked against the file")
+    f.add_argument("--height", type=int, required=True, help="image height in pixels, checked against the file")
+    f.add_argument("--encoding", choices=ENCODING_NAMES, default="auto",
+                   help="image encoding; auto tells JPEG from PNG by the first bytes (default %(default)s)")
+    for kind in (e, s, f):
+        add_header_arguments(kind)
+        out = kind.add_mutually_exclusive_group()
+        out.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+        out.add_argument("--hex", action="store_true",
+                         help="print only the message bytes as hex, one line (for ferhal decode -)")
+        out.add_argument("--framed", action="store_true",
+                         help="print only the framed bytes as hex, one line (for ferhal decode --framed -)")
+    return finish(ap)
 
 
-def _build(args: argparse.Namespace) -> ExpressionMessage | StatusMessage | FrameMessage:
+def build_message(args: argparse.Namespace) -> ExpressionMessage | StatusMessage | FrameMessage:
+    """The message the parsed arguments describe; ProtocolError for a bad field, OSError for an unreadable image."""
     common = {"source": args.source, "seq": args.seq, "stamp": now_us() if args.stamp is None else args.stamp}
     if args.kind == "expression":
         return ExpressionMessage(
@@ -92,9 +124,51 @@ def _build(args: argparse.Namespace) -> ExpressionMessage | StatusMessage | Fram
     if args.kind == "status":
         return StatusMessage(state=args.state, detail=args.detail, **common)
     with open(args.image, "rb") as fh:
-        data = fh.read()
-    enc = Encoding.PNG if data[:8] == b"\x89PNG\r\n\x1a\n" else Encoding.JPEG
+        data = fh.read(MAX_IMAGE_BYTES + 1)
+    if len(data) > MAX_IMAGE_BYTES:
+        raise ProtocolError(f"{args.image}: larger than {MAX_IMAGE_BYTES >> 20} MiB, too big for one frame")
+    enc = image_encoding(data, args.encoding, args.width, args.height, args.image)
     return FrameMessage(width=args.width, height=args.height, encoding=enc, data=data, **common)
+
+
+#: an image file read for ``ferhal encode frame`` (16384 x 16384 mono8 is 256 MiB; nothing sane is larger)
+MAX_IMAGE_BYTES = 256 << 20
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_JPEG_MAGIC = b"\xff\xd8\xff"
+
+
+def sniff(data: bytes) -> Encoding | None:
+    """JPEG or PNG by the file's magic bytes; None for anything else."""
+    if data.startswith(_PNG_MAGIC):
+        return Encoding.PNG
+    if data.startswith(_JPEG_MAGIC):
+        return Encoding.JPEG
+    return None
+
+
+def image_encoding(data: bytes, name: str, width: int, height: int, path: str = "image") -> Encoding:
+    """The encoding ``name`` (or ``auto``) checked against the bytes: magic bytes and the header's size."""
+    found = sniff(data)
+    if name == "auto":
+        if found is None:
+            raise ProtocolError(f"{path}: neither a JPEG nor a PNG file; for raw pixels give --encoding bgr8, "
+                                "rgb8 or mono8")
+        enc = found
+    else:
+        enc = Encoding[name.upper()]
+        if not enc.is_raw and found != enc:
+            what = found.name.lower() if found is not None else "neither JPEG nor PNG"
+            raise ProtocolError(f"{path}: --encoding {name} but the file is {what}")
+    if enc.is_raw:
+        return enc  # the message checks width x height x channels against the size
+    from ferhal.fer.images import header_size
+
+    size = header_size(data[:65536], int(enc))
+    if size is None:
+        raise ProtocolError(f"{path}: no image size in its {enc.name.lower()} header (corrupt or truncated?)")
+    if size != (width, height):
+        raise ProtocolError(f"{path}: the image is {size[0]}x{size[1]} but --width/--height say {width}x{height}")
+    return enc
 
 
 def _print(msg: ExpressionMessage | StatusMessage | FrameMessage, as_json: bool, extra: dict | None = None) -> None:
@@ -111,32 +185,58 @@ def _print(msg: ExpressionMessage | StatusMessage | FrameMessage, as_json: bool,
 
 
 def encode_main(argv: list[str]) -> int:
-    """``ferhal encode KIND --field value ...``."""
+    """``ferhal encode KIND --field value ...``; 2 with one line when a value is bad."""
     args = _encode_parser().parse_args(argv)
     try:
-        msg = _build(args)
+        msg = build_message(args)
     except ProtocolError as exc:
         print(f"ferhal encode: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"ferhal encode: cannot read the image: {exc}", file=sys.stderr)
+        print(f"ferhal encode: cannot read the image: {exc.strerror or exc}: {args.image}", file=sys.stderr)
         return 2
-    _print(msg, args.json)
+    if args.hex:
+        print(encode(msg).hex())
+    elif args.framed:
+        print(frame(msg).hex())
+    else:
+        _print(msg, args.json)
     return 0
 
 
-def decode_main(argv: list[str]) -> int:
-    """``ferhal decode HEX|-``: bare messages or a framed stream (detected by a trailing 00 delimiter)."""
+#: hex text read by ``ferhal decode`` (twice the largest message the deframer accepts, plus spacing)
+MAX_HEX_CHARS = 3 << 24
+
+
+def _decode_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="ferhal decode", description="Decode protocol v1 bytes given as hex.")
     ap.add_argument("hex", help="hex bytes (spaces allowed), or - to read hex from standard input")
     ap.add_argument("--framed", action="store_true", help="the bytes are a framed stream (COBS + CRC + 00)")
     ap.add_argument("--json", action="store_true", help="print JSON objects instead of text")
-    args = ap.parse_args(argv)
-    text = sys.stdin.read() if args.hex == "-" else args.hex
+    return finish(ap)
+
+
+def _looks_framed(data: bytes) -> bool:
+    """Whether ``data`` is a clean framed stream: every frame in it deframes and decodes."""
+    if not data.endswith(b"\x00"):
+        return False
+    d = Deframer(max_message_size=1 << 24)
+    return bool(d.feed(data)) and not d.dropped
+
+
+def decode_main(argv: list[str]) -> int:
+    """``ferhal decode HEX|-``: a bare message, or a framed stream with ``--framed``."""
+    args = _decode_parser().parse_args(argv)
+    text = sys.stdin.read(MAX_HEX_CHARS + 1) if args.hex == "-" else args.hex
+    if len(text) > MAX_HEX_CHARS:
+        print(f"ferhal decode: more than {MAX_HEX_CHARS} characters of input; decode smaller pieces",
+              file=sys.stderr)
+        return 2
     try:
         data = bytes.fromhex("".join(text.split()))
     except ValueError as exc:
-        print(f"ferhal decode: not hex: {exc}", file=sys.stderr)
+        print(f"ferhal decode: not hex ({exc}): give the bytes as hex digits, e.g. from ferhal encode ... --hex",
+              file=sys.stderr)
         return 2
     try:
         if args.framed:
@@ -149,10 +249,15 @@ def decode_main(argv: list[str]) -> int:
                       file=sys.stderr)
                 return 1
             return 0
-        _print(decode(data), args.json)
+        msg = decode(data)
     except ProtocolError as exc:
+        if not args.framed and _looks_framed(data):
+            print(f"ferhal decode: these bytes are a framed stream (COBS + CRC + 00), not a bare message: "
+                  f"add --framed (bare decode said: {exc})", file=sys.stderr)
+            return 2
         print(f"ferhal decode: {exc}", file=sys.stderr)
         return 1
+    _print(msg, args.json)
     return 0
 
 

@@ -27,6 +27,7 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
+from ferhal.clihelp import finish
 from ferhal.errors import FerhalError
 from ferhal.protocol import Expression, ExpressionMessage, StatusMessage, now_us
 
@@ -284,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-table", action="store_true", help="print a line per second instead of a live table")
     p.add_argument("-v", "--verbose", action="store_true")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the summary")
-    return p
+    return finish(p)
 
 
 def main(argv: list[str]) -> int:

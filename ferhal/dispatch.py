@@ -8,9 +8,14 @@ import sys
 
 def usage(prog: str, commands: dict[str, tuple[str, str]], what: str = "COMMAND") -> str:
     """The list of subcommands with their one-line summaries."""
+    from ferhal.clihelp import plain
+
     lines = [f"usage: {prog} {what} [options]", "", f"{what.lower()}s:"]
     width = max(len(n) for n in commands)
-    lines += [f"  {name:<{width}}  {summary}" for name, (_, summary) in commands.items()]
+    lines += [f"  {name:<{width}}  {plain(summary)}" for name, (_, summary) in commands.items()]
+    lines += ["", "options:", "  -h, --help  show this help message and exit",
+              "  --version   print the version and exit", "",
+              f"`{prog} {what} --help` describes one {what.lower()}."]
     return "\n".join(lines)
 
 
@@ -21,6 +26,10 @@ def dispatch(prog: str, commands: dict[str, tuple[str, str]], argv: list[str], *
     ``pass_name`` gives the module ``[name, *rest]`` (one module serving several names),
     else just the rest. Unknown names and missing modules are one-line errors.
     """
+    if argv[:1] == ["--version"]:
+        from ferhal.clihelp import print_version
+
+        return print_version(prog)
     if not argv or argv[0] in ("-h", "--help"):
         print(usage(prog, commands, what))
         return 0 if argv else 2

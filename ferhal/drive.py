@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from ferhal.bus import Bus, BusError, check_node, check_pattern, connect
 from ferhal.bus.cli import add_common_arguments, fail, setup_logging, stop_on_signals
+from ferhal.clihelp import finish
 from ferhal.drivers import Driver, DriverPlugin, available_drivers, load_plugin
 from ferhal.errors import ConfigError
 from ferhal.protocol import ExpressionMessage
@@ -131,7 +132,7 @@ def build_parser(plugin: type[DriverPlugin] | None = None) -> argparse.ArgumentP
     p.add_argument("--node", help="node name on the bus, for ferhal/status/<node> (default NAME-driver)")
     if plugin is not None:
         plugin.add_arguments(p)
-    return p
+    return finish(p)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,6 +17,7 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any, Protocol
 
+from ferhal.clihelp import finish
 from ferhal.errors import ConfigError, DriverError
 from ferhal.protocol import DEFAULT_MAX_MESSAGE, Deframer, Message, State, StatusMessage, frame, now_us
 from ferhal.protocol.errors import FerhalError
@@ -299,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--up-topic", help="topic for the device's non-status messages (default ferhal/devices/<name>)")
     p.add_argument("--max-message", type=int, default=DEFAULT_MAX_MESSAGE, help="serial receive limit in bytes")
     p.add_argument("--backoff-max", type=float, default=10.0, help="longest wait between reopen attempts (s)")
-    return p
+    return finish(p)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -397,7 +397,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fd", action="store_true", help="CAN FD frames")
     p.add_argument("-v", "--verbose", action="count", default=0)
     p.add_argument("-q", "--quiet", action="store_true")
-    args = p.parse_args(argv)
+    from ferhal.clihelp import finish  # --version and help defaults, as every ferhal command
+
+    args = finish(p).parse_args(argv)
     level = logging.ERROR if args.quiet else logging.DEBUG if args.verbose > 1 else (
         logging.INFO if args.verbose else logging.WARNING)
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")

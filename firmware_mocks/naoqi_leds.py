@@ -397,7 +397,9 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_mutually_exclusive_group()
     g.add_argument("-v", "--verbose", action="store_true", help="log every call")
     g.add_argument("-q", "--quiet", action="store_true", help="log only errors")
-    return p
+    from ferhal.clihelp import finish  # --version and help defaults, as every ferhal command
+
+    return finish(p)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -10,6 +10,7 @@ import signal
 import ssl
 import sys
 
+from ferhal.clihelp import finish
 from ferhal.errors import ConfigError, FerhalError
 
 log = logging.getLogger("ferhal.broker")
@@ -26,7 +27,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="TOML config file (see README, broker)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (debug)")
     p.add_argument("-q", "--quiet", action="count", default=0, help="less logging")
-    return p
+    return finish(p)
 
 
 def _passwd(argv: list[str]) -> int:
@@ -37,7 +38,7 @@ def _passwd(argv: list[str]) -> int:
     )
     p.add_argument("file")
     p.add_argument("user")
-    args = p.parse_args(argv)
+    args = finish(p).parse_args(argv)
     from ferhal.broker.auth import set_password
 
     if sys.stdin.isatty():

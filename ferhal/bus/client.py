@@ -95,12 +95,15 @@ class BusStats:
 class Subscription:
     """One handler on one topic filter; ``cancel()`` ends it (unsubscribing when it was the last)."""
 
-    def __init__(self, bus: Bus, pattern: str, handler: Handler, qos: int, raw: bool) -> None:
+    def __init__(
+        self, bus: Bus, pattern: str, handler: Handler, qos: int, raw: bool, with_retain: bool = False
+    ) -> None:
         self.bus = bus
         self.pattern = pattern
         self.handler = handler
         self.qos = qos
         self.raw = raw
+        self.with_retain = with_retain
 
     def cancel(self) -> None:
         """Stop calling the handler; idempotent."""
@@ -370,12 +373,14 @@ class Bus:
     # -- subscribing -----------------------------------------------------------------------
 
     def subscribe(
-        self, pattern: str, handler: Handler, *, qos: int = 0, raw: bool = False, timeout: float = 5.0
+        self, pattern: str, handler: Handler, *, qos: int = 0, raw: bool = False, timeout: float = 5.0,
+        with_retain: bool = False,
     ) -> Subscription:
         """Call ``handler(topic, message)`` for every message on ``pattern`` (on the network thread).
 
         Payloads are decoded with ``ferhal.protocol.decode``; undecodable ones are logged and
-        counted, never passed on. ``raw=True`` passes the payload bytes instead. Waits up to
+        counted, never passed on. ``raw=True`` passes the payload bytes instead; ``with_retain=True``
+        adds a third argument, the MQTT retain flag (True for a stored message sent on subscribing). Waits up to
         ``timeout`` seconds for the broker's SUBACK, so a message published after this returns
         is delivered.
         """
@@ -384,7 +389,7 @@ class Bus:
         check_pattern(pattern)
         if qos not in (0, 1, 2):
             raise ConfigError(f"qos {qos!r} is invalid: MQTT QoS is 0, 1 or 2")
-        sub = Subscription(self, pattern, handler, qos, raw)
+        sub = Subscription(self, pattern, handler, qos, raw, with_retain)
         with self._lock:
             self._subs.append(sub)
             self._match_cache.clear()
@@ -498,9 +503,9 @@ class Bus:
             decoded = self._decode(topic, payload)
         for s in subs:
             if s.raw:
-                self._call(s, topic, payload)
+                self._call(s, topic, payload, msg.retain)
             elif decoded is not None:
-                self._call(s, topic, decoded)
+                self._call(s, topic, decoded, msg.retain)
 
     def _decode(self, topic: str, payload: bytes) -> Any:
         try:
@@ -518,9 +523,12 @@ class Bus:
             )
         return None
 
-    def _call(self, sub: Subscription, topic: str, message: Any) -> None:
+    def _call(self, sub: Subscription, topic: str, message: Any, retain: bool = False) -> None:
         try:
-            sub.handler(topic, message)
+            if sub.with_retain:
+                sub.handler(topic, message, bool(retain))  # type: ignore[call-arg]
+            else:
+                sub.handler(topic, message)
         except Exception:
             with self._lock:
                 self._counts["handler_errors"] += 1

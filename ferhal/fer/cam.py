@@ -19,6 +19,7 @@ import numpy as np
 from ferhal import ConfigError, FerhalError
 from ferhal.bus.cli import add_common_arguments, setup_logging
 from ferhal.bus.topics import check_topic
+from ferhal.clihelp import finish
 from ferhal.protocol import Encoding, FrameMessage, State, next_seq, now_us
 from ferhal.protocol.messages import check_source
 
@@ -178,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--count", type=int, default=0, help="stop after this many frames (0 = no limit)")
     p.add_argument("--node", default=None, help="node name for ferhal/status/<node> (default cam-<camera>)")
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
-    return p
+    return finish(p)
 
 
 def main(argv: list[str] | None = None) -> int:

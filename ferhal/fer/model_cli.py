@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ferhal import FerhalError
+from ferhal.clihelp import finish
 
 log = logging.getLogger("ferhal.model")
 
@@ -66,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="print what a model is")
     i.add_argument("file", help="an .onnx file, or 'default'")
     i.set_defaults(func=_info)
-    return p
+    return finish(p)
 
 
 def main(argv: list[str] | None = None) -> int:

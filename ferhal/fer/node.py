@@ -18,6 +18,7 @@ from typing import Any
 from ferhal import FerhalError
 from ferhal.bus.cli import add_common_arguments, setup_logging
 from ferhal.bus.topics import check_pattern, check_topic
+from ferhal.clihelp import finish
 from ferhal.protocol import Expression, ExpressionMessage, State, next_seq, now_us
 from ferhal.protocol.messages import check_source
 
@@ -157,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--status-interval", type=float, default=2.0, help="seconds between status updates")
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
-    return p
+    return finish(p)
 
 
 def main(argv: list[str] | None = None) -> int:

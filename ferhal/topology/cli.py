@@ -7,6 +7,7 @@ import logging
 import signal
 import sys
 
+from ferhal.clihelp import finish
 from ferhal.errors import FerhalError
 
 from .model import load_topology, parse_set_options
@@ -24,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds")
     p.add_argument("-v", "--verbose", action="store_true")
     p.add_argument("-q", "--quiet", action="store_true")
-    return p
+    return finish(p)
 
 
 def main(argv: list[str]) -> int:
