@@ -14,6 +14,8 @@ from typing import Any, NoReturn
 #: reST roles (``:func:`x```, ``:class:`~a.B```) and inline literals (````x````), as docstrings write them
 _ROLE = re.compile(r":[a-z]+(?::[a-z]+)?:`(~?)([^`]*)`")
 _LITERAL = re.compile(r"``([^`]*)``")
+#: what to do when no broker answers, appended to the tool's one-line reason
+UNREACHABLE_HINT = "start one with ferhal-broker (or mosquitto), or point --broker at any MQTT URL, mqtt://host:port"
 
 
 def version() -> str:

@@ -57,9 +57,9 @@ def _numbers(n: int, cast: Callable[[str], Any], what: str) -> Callable[[str], l
 ENCODING_NAMES = ("auto", *(e.name.lower() for e in Encoding))
 
 
-def add_header_arguments(p: argparse.ArgumentParser, source: str = "ferhal") -> None:
-    """The fields every message has: --source, --seq, --stamp."""
-    p.add_argument("--source", default=source,
+def add_header_arguments(p: argparse.ArgumentParser, source: str = "ferhal", aliases: tuple[str, ...] = ()) -> None:
+    """The fields every message has: --source (and ``aliases``), --seq, --stamp."""
+    p.add_argument("--source", *aliases, default=source,
                    help="who sends it: 1..32 characters of [a-z0-9_.-] (default %(default)s)")
     p.add_argument("--seq", type=int, default=0, help="sequence number (default %(default)s)")
     p.add_argument("--stamp", type=int, default=None, help="microseconds since the epoch (default now)")
