@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 import time
@@ -12,7 +11,8 @@ from typing import Any, TextIO
 
 from ferhal.bus import BusError, MessageStream, check_pattern, connect
 from ferhal.bus.cli import add_common_arguments, fail, setup_logging, stop_on_signals
-from ferhal.bus.render import error_dict, error_line, to_dict, to_line
+from ferhal.bus.render import error_dict, error_line, escape, json_line, raw_dict, raw_line, to_dict, to_line
+from ferhal.clihelp import finish
 from ferhal.errors import ConfigError
 from ferhal.protocol import ProtocolError, decode
 
@@ -26,20 +26,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("topics", nargs="+", metavar="TOPIC", help="topic or filter (+ and # wildcards)")
     add_common_arguments(p)
     p.add_argument("--json", action="store_true", help="one JSON object per line instead of the compact form")
+    p.add_argument("--raw", action="store_true",
+                   help="print payloads as text (or hex) without decoding: for topics that are not protocol v1, "
+                        "such as $SYS/#")
     p.add_argument("--stats", action="store_true",
-                   help="print per-topic message rates every --interval seconds instead of the messages")
+                   help="print per-topic message rates every --interval seconds instead of the messages "
+                        "(redrawn in place on a terminal; retained messages are counted apart)")
     p.add_argument("--interval", type=float, default=2.0, metavar="S", help="--stats period (default 2)")
     p.add_argument("--count", type=int, default=0, metavar="N", help="exit after N messages (0: never)")
-    return p
+    return finish(p)
 
 
 #: distinct topics counted per period; the rest share one row (topic names come from the bus)
 MAX_TOPICS = 1000
 OTHER = "(other topics)"
+#: ANSI: cursor to the start of the line N lines up, then clear to the end of the screen
+_UP_AND_CLEAR = "\x1b[{n}F\x1b[J"
 
 
 class Rates:
-    """Per-topic counts over one reporting period, for at most ``max_topics`` topics (the rest pooled)."""
+    """Per-topic counts over one reporting period, for at most ``max_topics`` topics (the rest pooled).
+
+    Retained messages are stored ones the broker replays on subscribing, not traffic: they are
+    counted apart and left out of the rates.
+    """
 
     def __init__(self, max_topics: int = MAX_TOPICS) -> None:
         self.max_topics = max_topics
@@ -50,10 +60,19 @@ class Rates:
         self.count: dict[str, int] = defaultdict(int)
         self.size: dict[str, int] = defaultdict(int)
         self.bad: dict[str, int] = defaultdict(int)
+        self.retained: dict[str, int] = defaultdict(int)
 
-    def add(self, topic: str, size: int, ok: bool) -> None:
-        if topic not in self.count and len(self.count) >= self.max_topics:
-            topic = OTHER
+    def _row(self, topic: str) -> str:
+        known = topic in self.count or topic in self.retained
+        if not known and len(set(self.count) | set(self.retained)) >= self.max_topics:
+            return OTHER
+        return topic
+
+    def add(self, topic: str, size: int, ok: bool, retained: bool = False) -> None:
+        topic = self._row(topic)
+        if retained:
+            self.retained[topic] += 1
+            return
         self.count[topic] += 1
         self.size[topic] += size
         if not ok:
@@ -62,42 +81,60 @@ class Rates:
     def report(self, now: float, as_json: bool) -> list[str]:
         """Lines describing the period just ended (one per topic seen, or one saying nothing came)."""
         span = max(now - self.since, 1e-9)
-        topics = sorted(self.count)
+        topics = sorted(set(self.count) | set(self.retained))
         if as_json:
             per = {
-                t: {"count": self.count[t], "rate": round(self.count[t] / span, 3),
-                    "bytes_per_s": round(self.size[t] / span, 1), "undecodable": self.bad[t]}
+                t: {"count": self.count.get(t, 0), "rate": round(self.count.get(t, 0) / span, 3),
+                    "bytes_per_s": round(self.size.get(t, 0) / span, 1), "undecodable": self.bad.get(t, 0),
+                    "retained": self.retained.get(t, 0)}
                 for t in topics
             }
-            return [json.dumps({"stats": per, "interval": round(span, 3)})]
+            return [json_line({"stats": per, "interval": round(span, 3)})]
         if not topics:
             return [f"stats {span:.1f}s: no messages"]
-        return [
-            f"stats {span:.1f}s {t}: {self.count[t] / span:.2f} msg/s {self.size[t] / span / 1e3:.1f} kB/s"
-            f" ({self.count[t]} msgs, {self.bad[t]} undecodable)"
-            for t in topics
-        ]
+        lines = []
+        for t in topics:
+            n = self.count.get(t, 0)
+            kept = self.retained.get(t, 0)
+            line = (f"stats {span:.1f}s {escape(t)}: {n / span:.2f} msg/s {self.size.get(t, 0) / span / 1e3:.1f} kB/s"
+                    f" ({n} msgs, {self.bad.get(t, 0)} undecodable)")
+            lines.append(line + (f" +{kept} retained" if kept else ""))
+        return lines
 
 
-def _show(topic: str, payload: bytes, args: argparse.Namespace, out: TextIO) -> bool:
-    """Print one message (or why it did not decode); True if it decoded."""
+def render(topic: str, payload: bytes, retained: bool, args: argparse.Namespace) -> tuple[str, bool]:
+    """One message as its line (compact, JSON or --raw) and whether it decoded."""
+    if args.raw:
+        if args.json:
+            return json_line(raw_dict(topic, payload, retained)), True
+        return raw_line(topic, payload, retained), True
     try:
         message: Any = decode(payload)
     except ProtocolError as exc:
-        ok, reason = False, str(exc)
+        reason = str(exc)
         if args.json:
-            line = json.dumps(error_dict(topic, payload, reason))
-        else:
-            line = error_line(topic, payload, reason)
-    else:
-        ok = True
-        if args.json:
-            line = json.dumps(to_dict(topic, message), ensure_ascii=False)
-        else:
-            line = to_line(topic, message)
-    if not args.stats:
-        print(line, file=out, flush=True)
-    return ok
+            return json_line(error_dict(topic, payload, reason, retained)), False
+        return error_line(topic, payload, reason, retained), False
+    if args.json:
+        return json_line(to_dict(topic, message, retained)), True
+    return to_line(topic, message, retained), True
+
+
+class StatsView:
+    """Where --stats reports go: redrawn in place on a terminal, appended as plain lines otherwise."""
+
+    def __init__(self, out: TextIO) -> None:
+        self.out = out
+        self.tty = out.isatty()
+        self.shown = 0
+
+    def show(self, lines: list[str]) -> None:
+        text = "\n".join(lines) + "\n"
+        if self.tty and self.shown:
+            text = _UP_AND_CLEAR.format(n=self.shown) + text
+        self.out.write(text)
+        self.out.flush()
+        self.shown = len(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,30 +150,33 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, BusError) as exc:
         return fail(PROG, exc)
     out = sys.stdout
+    view = StatsView(out)
     stream = MessageStream(maxsize=10000)
     rates = Rates()
     seen = 0
     try:
         with bus, stop_on_signals() as stop:
             for t in args.topics:
-                bus.subscribe(t, lambda topic, payload: stream.put((topic, payload)), raw=True)
-            log.info("listening on %s at %s", " ".join(args.topics), bus.url)
+                bus.subscribe(t, lambda topic, payload, retained: stream.put((topic, payload, retained)), raw=True,
+                              with_retain=True)
+            log.info("listening on %s at %s", " ".join(escape(t) for t in args.topics), bus.url)
             next_report = time.monotonic() + args.interval
             while not stop.is_set():
                 wait = max(0.0, next_report - time.monotonic()) if args.stats else 0.5
                 item = stream.get(timeout=min(wait, 0.5))
                 if item is not None:
-                    topic, payload = item
-                    ok = _show(topic, payload, args, out)
+                    topic, payload, retained = item
+                    line, ok = render(topic, payload, retained, args)
                     if args.stats:  # only --stats reports (and resets) the rates
-                        rates.add(topic, len(payload), ok)
+                        rates.add(topic, len(payload), ok, retained)
+                    else:
+                        print(line, file=out, flush=True)
                     seen += 1
                     if args.count and seen >= args.count:
                         break
                 now = time.monotonic()
                 if args.stats and now >= next_report:
-                    for line in rates.report(now, args.json):
-                        print(line, file=out, flush=True)
+                    view.show(rates.report(now, args.json))
                     rates.reset(now)
                     next_report = now + args.interval
     except BrokenPipeError:  # e.g. piped into head
