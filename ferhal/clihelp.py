@@ -52,6 +52,9 @@ def default_text(action: argparse.Action) -> str | None:
         return None
     if action.required:
         return "(required)"
+    others = getattr(action, "_one_of_required", None)
+    if others:
+        return f"(required unless {' or '.join(others)} is given)"
     value = action.default
     if value is None or value == argparse.SUPPRESS or (isinstance(value, list | tuple) and not value):
         shown = "none"
@@ -97,6 +100,12 @@ def finish(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         p.description = plain(p.description)
         p.epilog = plain(p.epilog)
         p.error = _one_line_error(p)  # type: ignore[method-assign]
+        for group in p._mutually_exclusive_groups:
+            if group.required:  # "(default none)" would be noise: one of them must be given
+                for action in group._group_actions:
+                    action._one_of_required = [  # type: ignore[attr-defined]
+                        a.option_strings[-1] for a in group._group_actions if a is not action and a.option_strings
+                    ]
         for action in p._actions:
             if isinstance(action.help, str):
                 action.help = plain(action.help)

@@ -88,7 +88,7 @@ def add_status_arguments(p: argparse.ArgumentParser) -> None:
 
 def _encode_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="ferhal encode", description="Build a protocol v1 message and print it.")
-    sub = ap.add_subparsers(dest="kind", required=True, metavar="KIND")
+    sub = ap.add_subparsers(dest="kind", required=True)
     e = sub.add_parser("expression", help="an expression message (kind 1)",
                        description="Build an expression message (kind 1) and print it.")
     add_expression_arguments(e)

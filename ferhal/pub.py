@@ -21,7 +21,7 @@ log = logging.getLogger("ferhal.pub")
 def build_parser() -> argparse.ArgumentParser:
     """The ``ferhal pub`` command line: one subcommand per message kind."""
     ap = argparse.ArgumentParser(prog=PROG, description="Build one protocol v1 message and publish it on the bus.")
-    sub = ap.add_subparsers(dest="kind", required=True, metavar="KIND")
+    sub = ap.add_subparsers(dest="kind", required=True)
     e = sub.add_parser("expression", help="an expression, for a robot driver to show",
                        description="Publish an expression message on ferhal/expressions/<to>.")
     add_expression_arguments(e)

@@ -107,7 +107,7 @@ def test_every_command_has_version_and_help_naming_each_default(script: str, pre
             j += 1
         takes_value = any(" " in form for form in invocation.split(", "))
         if takes_value:
-            assert "default" in help_text.lower() or "(required)" in help_text, (
+            assert "default" in help_text.lower() or "(required" in help_text, (
                 f"{' '.join([script, *prefix])}: option {invocation!r} does not name its default: {help_text!r}"
             )
 
