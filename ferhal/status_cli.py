@@ -55,16 +55,22 @@ class Row:
 
 
 class Board:
-    """The last status of each node, by topic; pure (the caller passes the time)."""
+    """The last status of each node, by topic; pure (the caller passes the time).
+
+    A node's age is the time since it was last heard: since a live message arrived (on this
+    machine's clock, so another host's clock offset does not count), or for a retained one,
+    since its stamp.
+    """
 
     def __init__(self, max_nodes: int = MAX_NODES) -> None:
         self.max_nodes = max_nodes
-        self.latest: dict[str, tuple[StatusMessage, bool]] = {}
+        self.latest: dict[str, tuple[StatusMessage, bool, int]] = {}
         self.ignored = 0
         self._lock = threading.Lock()
 
-    def update(self, topic: str, message: Any, retained: bool) -> str | None:
-        """Take one message; the node's name when its state or detail changed (or it is new), else None."""
+    def update(self, topic: str, message: Any, retained: bool, now: int) -> str | None:
+        """Take one message received at ``now`` (µs since the epoch); the node's name when its state or
+        detail changed (or it is new), else None."""
         if not isinstance(message, StatusMessage) or not topic.startswith(PREFIX) or topic == PREFIX:
             self.ignored += 1
             return None
@@ -74,7 +80,7 @@ class Board:
             if old is None and len(self.latest) >= self.max_nodes:
                 self.ignored += 1
                 return None
-            self.latest[node] = (message, retained)
+            self.latest[node] = (message, retained, message.stamp if retained else now)
         if old is None or (old[0].state, old[0].detail) != (message.state, message.detail):
             return node
         return None
@@ -84,8 +90,8 @@ class Board:
         with self._lock:
             items = sorted(self.latest.items())
         out = []
-        for node, (msg, retained) in items:
-            age = (now - msg.stamp) / 1e6
+        for node, (msg, retained, heard) in items:
+            age = (now - heard) / 1e6
             out.append(Row(node, msg, age, msg.state != State.OFFLINE and age > stale_s, retained))
         return out
 
@@ -203,7 +209,7 @@ def main(argv: list[str]) -> int:
     lock = threading.Lock()
 
     def on_status(topic: str, message: Any, retained: bool) -> None:
-        node = board.update(topic, message, retained)
+        node = board.update(topic, message, retained, now_us())
         if node is not None:
             with lock:
                 if len(changed) < MAX_NODES:

@@ -67,8 +67,9 @@ def test_status_finds_nodes_by_their_heartbeat_when_nothing_is_retained(broker) 
             for seq in range(100):
                 if stop.is_set():
                     break
-                pub.publish("ferhal/status/delta", StatusMessage(state=State.ONLINE, source="delta", seq=seq),
-                            qos=1)
+                # the sender's clock is 2 minutes behind: its live heartbeat is fresh all the same
+                pub.publish("ferhal/status/delta", StatusMessage(state=State.ONLINE, source="delta", seq=seq,
+                                                                 stamp=now_us() - 120_000_000), qos=1)
                 stop.wait(0.5)
 
     t = threading.Thread(target=heartbeat, daemon=True)
@@ -79,7 +80,8 @@ def test_status_finds_nodes_by_their_heartbeat_when_nothing_is_retained(broker) 
         stop.set()
         t.join(10)
     assert r.returncode == 0, r.stderr
-    assert row(r.stdout, "delta").split()[1] == "online"
+    delta = row(r.stdout, "delta")
+    assert delta.split()[1] == "online" and "STALE" not in delta
 
 
 def test_status_with_no_statuses_says_so(broker) -> None:
