@@ -163,7 +163,7 @@ def image_encoding(data: bytes, name: str, width: int, height: int, path: str = 
         return enc  # the message checks width x height x channels against the size
     from ferhal.fer.images import header_size
 
-    size = header_size(data[:65536], int(enc))
+    size = header_size(data, int(enc))
     if size is None:
         raise ProtocolError(f"{path}: no image size in its {enc.name.lower()} header (corrupt or truncated?)")
     if size != (width, height):

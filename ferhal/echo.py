@@ -157,15 +157,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with bus, stop_on_signals() as stop:
             for t in args.topics:
-                bus.subscribe(t, lambda topic, payload, retained: stream.put((topic, payload, retained)), raw=True,
-                              with_retain=True)
+                bus.subscribe(t, lambda topic, payload, retained: stream.put((topic, (payload, retained))),
+                              raw=True, with_retain=True)
             log.info("listening on %s at %s", " ".join(escape(t) for t in args.topics), bus.url)
             next_report = time.monotonic() + args.interval
             while not stop.is_set():
                 wait = max(0.0, next_report - time.monotonic()) if args.stats else 0.5
                 item = stream.get(timeout=min(wait, 0.5))
                 if item is not None:
-                    topic, payload, retained = item
+                    topic, (payload, retained) = item
                     line, ok = render(topic, payload, retained, args)
                     if args.stats:  # only --stats reports (and resets) the rates
                         rates.add(topic, len(payload), ok, retained)

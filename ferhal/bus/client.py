@@ -46,6 +46,8 @@ class _QuietPaho(logging.Filter):
 paho_log.addFilter(_QuietPaho())
 
 Handler = Callable[[str, Any], None]
+#: a handler subscribed with ``with_retain=True``: (topic, message, retained)
+RetainHandler = Callable[[str, Any, bool], None]
 _SEQ_MODULO = 2**32
 #: SUBACKs remembered for waiting subscribers (a subscriber waits only for its own packet id)
 _ACK_MEMORY = 256
@@ -96,7 +98,7 @@ class Subscription:
     """One handler on one topic filter; ``cancel()`` ends it (unsubscribing when it was the last)."""
 
     def __init__(
-        self, bus: Bus, pattern: str, handler: Handler, qos: int, raw: bool, with_retain: bool = False
+        self, bus: Bus, pattern: str, handler: Handler | RetainHandler, qos: int, raw: bool, with_retain: bool = False
     ) -> None:
         self.bus = bus
         self.pattern = pattern
@@ -373,8 +375,8 @@ class Bus:
     # -- subscribing -----------------------------------------------------------------------
 
     def subscribe(
-        self, pattern: str, handler: Handler, *, qos: int = 0, raw: bool = False, timeout: float = 5.0,
-        with_retain: bool = False,
+        self, pattern: str, handler: Handler | RetainHandler, *, qos: int = 0, raw: bool = False,
+        timeout: float = 5.0, with_retain: bool = False,
     ) -> Subscription:
         """Call ``handler(topic, message)`` for every message on ``pattern`` (on the network thread).
 
@@ -528,7 +530,7 @@ class Bus:
             if sub.with_retain:
                 sub.handler(topic, message, bool(retain))  # type: ignore[call-arg]
             else:
-                sub.handler(topic, message)
+                sub.handler(topic, message)  # type: ignore[call-arg]
         except Exception:
             with self._lock:
                 self._counts["handler_errors"] += 1
