@@ -73,7 +73,11 @@ class HelpFormatter(argparse.HelpFormatter):
         extra = default_text(action)
         if extra is None:
             return text
-        return f"{text} {extra.replace('%', '%%')}" if text else extra.replace("%", "%%")
+        extra = extra.replace("%", "%%")
+        bare = "(" + extra.removeprefix("(default ")  # "line speed (9600)" becomes "line speed (default 9600)"
+        if extra.startswith("(default ") and bare in text:
+            return text.replace(bare, extra, 1)
+        return f"{text} {extra}" if text else extra
 
 
 def _one_line_error(parser: argparse.ArgumentParser) -> Any:

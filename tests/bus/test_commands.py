@@ -125,9 +125,10 @@ def test_the_helper_strips_rest_and_names_defaults() -> None:
     p.add_argument("--b", help="a text")
     p.add_argument("--c", required=True, help="needed")
     p.add_argument("--d", type=float, default=2.0, help="given (default 2)")
+    p.add_argument("--e", type=int, default=9600, help="speed (9600)")
     text = p.format_help()
     assert "an int (default 3)" in text and "a text (default none)" in text
-    assert "needed (required)" in text and "(default 2) (default" not in text
+    assert "needed (required)" in text and "(default 2) (default" not in text and "speed (default 9600)\n" in text
     assert "``" not in text and "x y" in text
     err = io.StringIO()
     with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as exc:
