@@ -46,8 +46,6 @@ class _QuietPaho(logging.Filter):
 paho_log.addFilter(_QuietPaho())
 
 Handler = Callable[[str, Any], None]
-#: a handler subscribed with ``with_retain=True``: (topic, message, retained)
-RetainHandler = Callable[[str, Any, bool], None]
 _SEQ_MODULO = 2**32
 #: SUBACKs remembered for waiting subscribers (a subscriber waits only for its own packet id)
 _ACK_MEMORY = 256
@@ -92,6 +90,10 @@ class BusStats:
     def as_dict(self) -> dict[str, int]:
         """The counters as a plain dict."""
         return asdict(self)
+
+
+#: a handler subscribed with ``with_retain=True``: (topic, message, retained)
+RetainHandler = Callable[[str, Any, bool], None]
 
 
 class Subscription:
