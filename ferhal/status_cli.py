@@ -20,7 +20,7 @@ from ferhal.bus.cli import add_common_arguments, setup_logging, stop_on_signals
 from ferhal.bus.render import escape
 from ferhal.clihelp import UNREACHABLE_HINT, finish
 from ferhal.errors import ConfigError
-from ferhal.protocol import State, StatusMessage, now_us
+from ferhal.protocol import ProtocolError, State, StatusMessage, decode, now_us
 
 PROG = "ferhal status"
 FILTER = "ferhal/status/#"
@@ -84,6 +84,14 @@ class Board:
         if old is None or (old[0].state, old[0].detail) != (message.state, message.detail):
             return node
         return None
+
+    def remove(self, topic: str) -> str | None:
+        """Forget the node of ``topic`` (its retained status was cleared); its name if it was known."""
+        node = topic[len(PREFIX):] if topic.startswith(PREFIX) else None
+        with self._lock:
+            if node is None or self.latest.pop(node, None) is None:
+                return None
+        return node
 
     def rows(self, now: int, stale_s: float) -> list[Row]:
         """Every node, sorted by name; ``now`` in microseconds since the epoch."""
@@ -176,6 +184,9 @@ def _watch(board: Board, args: argparse.Namespace, stop: threading.Event, change
             continue
         with lock:
             names, changed[:] = set(changed), []
+        for gone in sorted(names - {r.node for r in rows}):
+            print(f"{time.strftime('%H:%M:%S')} {escape(gone)} gone (its status was cleared)", file=out, flush=True)
+            reported_stale.discard(gone)
         for r in rows:
             if r.node in names or (r.stale and r.node not in reported_stale):
                 print(change_line(r), file=out, flush=True)
@@ -208,8 +219,16 @@ def main(argv: list[str]) -> int:
     changed: list[str] = []
     lock = threading.Lock()
 
-    def on_status(topic: str, message: Any, retained: bool) -> None:
-        node = board.update(topic, message, retained, now_us())
+    def on_status(topic: str, payload: bytes, retained: bool) -> None:
+        if not payload:  # an empty retained message clears a status (MQTT 3.1.1 §3.3.1.3): the node is gone
+            node = board.remove(topic)
+        else:
+            try:
+                node = board.update(topic, decode(payload), retained, now_us())
+            except ProtocolError as exc:
+                board.ignored += 1
+                log.debug("undecodable status on %r: %s", topic, exc)
+                return
         if node is not None:
             with lock:
                 if len(changed) < MAX_NODES:
@@ -218,7 +237,7 @@ def main(argv: list[str]) -> int:
     out = sys.stdout
     try:
         with bus, stop_on_signals() as stop:
-            bus.subscribe(FILTER, on_status, with_retain=True)
+            bus.subscribe(FILTER, on_status, raw=True, with_retain=True)
             if args.watch:
                 _watch(board, args, stop, changed, lock, out, str(bus.url))
                 return 0

@@ -133,6 +133,11 @@ def test_status_watch_without_a_terminal_prints_a_line_per_change(broker, closin
         while not any("eps fault serial port lost" in line for line in lines) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert any(line.endswith(" eps fault serial port lost\n") for line in lines), lines
+        with ferhal.connect(broker.url) as other:  # an empty retained payload clears the status
+            other.publish("ferhal/status/eps", b"", qos=1, retain=True)
+        while not any("eps gone" in line for line in lines) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert any(line.endswith(" eps gone (its status was cleared)\n") for line in lines), lines
     finally:
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=10) == 0
