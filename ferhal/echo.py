@@ -12,7 +12,7 @@ from typing import Any, TextIO
 from ferhal.bus import BusError, MessageStream, check_pattern, connect
 from ferhal.bus.cli import add_common_arguments, fail, setup_logging, stop_on_signals
 from ferhal.bus.render import error_dict, error_line, escape, json_line, raw_dict, raw_line, to_dict, to_line
-from ferhal.clihelp import finish
+from ferhal.clihelp import UNREACHABLE_HINT, finish
 from ferhal.errors import ConfigError
 from ferhal.protocol import ProtocolError, decode
 
@@ -138,7 +138,7 @@ class StatsView:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run ferhal-echo; 0 when stopped by a signal (or --count reached), 1 when it cannot start."""
+    """Run ferhal-echo; 0 when stopped by a signal (or --count reached), 2 for a bad option, 1 without a broker."""
     args = build_parser().parse_args(argv)
     setup_logging(args, default=logging.WARNING)
     try:
@@ -147,8 +147,11 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 < args.interval < float("inf"):  # nan would spin the --stats loop with zero timeouts
             raise ConfigError(f"--interval {args.interval} must be a finite number of seconds > 0")
         bus = connect(args.broker)
-    except (ConfigError, BusError) as exc:
-        return fail(PROG, exc)
+    except ConfigError as exc:
+        fail(PROG, exc)
+        return 2
+    except BusError as exc:
+        return fail(PROG, f"{exc}; {UNREACHABLE_HINT}")
     out = sys.stdout
     view = StatsView(out)
     stream = MessageStream(maxsize=10000)

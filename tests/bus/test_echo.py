@@ -154,6 +154,7 @@ def test_echo_cannot_start_without_a_broker(free_port) -> None:
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 1
     assert proc.stderr.startswith("ferhal-echo: cannot reach broker mqtt://127.0.0.1:")
+    assert "ferhal-broker" in proc.stderr and "--broker" in proc.stderr  # how to get one
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
@@ -161,7 +162,8 @@ def test_echo_rejects_a_bad_filter_and_url() -> None:
     for args in (["a/#/b"], ["x", "--broker", "http://h:1"]):
         proc = subprocess.run([sys.executable, "-m", "ferhal.echo", *args], capture_output=True, text=True,
                               timeout=30)
-        assert proc.returncode == 1 and proc.stderr.startswith("ferhal-echo: ")
+        assert proc.returncode == 2 and proc.stderr.startswith("ferhal-echo: ")  # usage errors: exit 2
+        assert len(proc.stderr.strip().splitlines()) == 1
 
 
 def test_echo_count_exits_by_itself(broker, echo_procs) -> None:
@@ -194,7 +196,7 @@ def test_echo_refuses_an_interval_that_is_not_positive_and_finite(free_port, int
     # nan used to pass the check and spin the --stats loop with zero timeouts, never reporting
     proc = subprocess.run([sys.executable, "-m", "ferhal.echo", "x", "--stats", "--interval", interval,
                            "--broker", f"mqtt://127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=30)
-    assert proc.returncode == 1
+    assert proc.returncode == 2
     assert proc.stderr.startswith(f"ferhal-echo: --interval {float(interval)}"), proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
 
