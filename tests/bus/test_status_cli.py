@@ -165,3 +165,22 @@ def test_status_watch_on_a_terminal_redraws_in_place(broker, closing) -> None:
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=10) == 0
         os.close(master)
+
+
+def test_age_text_and_the_board_core() -> None:
+    from ferhal.status_cli import Board, age_text
+
+    assert [age_text(s) for s in (0.44, 12.2, 303, 7440, 266400, -3.0)] == [
+        "0.4s", "12s", "5m03s", "2h04m", "3d02h", "-3.0s"]
+    board = Board(max_nodes=2)
+    t0 = 1_700_000_000_000_000
+    old = StatusMessage(state=State.ONLINE, source="a", stamp=t0 - 30_000_000)
+    assert board.update("ferhal/status/a", old, retained=True, now=t0) == "a"
+    assert board.update("ferhal/status/a", old.replace(seq=1), retained=True, now=t0) is None  # same state
+    assert board.update("ferhal/status/b", old.replace(source="b"), retained=False, now=t0) == "b"
+    assert board.update("ferhal/status/c", old.replace(source="c"), retained=False, now=t0) is None  # over the cap
+    assert board.update("other/topic", old, retained=False, now=t0) is None
+    rows = {r.node: r for r in board.rows(t0 + 1_000_000, stale_s=15)}
+    assert rows["a"].age_s == 31.0 and rows["a"].stale  # retained: aged from its stamp
+    assert rows["b"].age_s == 1.0 and not rows["b"].stale  # live: aged from its arrival
+    assert board.ignored == 2 and board.remove("ferhal/status/a") == "a" and board.remove("ferhal/status/a") is None
