@@ -241,9 +241,7 @@ def main(argv: list[str]) -> int:
             if args.watch:
                 _watch(board, args, stop, changed, lock, out, str(bus.url))
                 return 0
-            stop.wait(args.listen)
-            if stop.is_set():
-                return 0
+            stop.wait(args.listen)  # Ctrl-C ends the wait early: what came so far is shown
     except BrokenPipeError:
         sys.stderr.close()
         return 0
