@@ -384,12 +384,24 @@ def _int(text: str) -> int:
     return int(text, 0)
 
 
+def _version() -> str:
+    """The installed package's version, as every ferhal command reports it."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ferhal")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Start the board and print where it is (the pty path, or the CAN channel and IDs)."""
-    p = argparse.ArgumentParser(prog="ferhal-mock led-board", description=__doc__.splitlines()[0])
-    p.add_argument("--name", default="ledboard", help="the board's source name in its status messages")
-    p.add_argument("--heartbeat", type=float, default=5.0, help="seconds between status messages (0: off)")
-    p.add_argument("--can-channel", help="serve on this CAN channel instead of a pseudo-terminal")
+    p = argparse.ArgumentParser(prog="ferhal-mock led-board", description=__doc__.splitlines()[0].replace("``", ""))
+    p.add_argument("--name", default="ledboard",
+                   help="the board's source name in its status messages (default ledboard)")
+    p.add_argument("--heartbeat", type=float, default=5.0,
+                   help="seconds between status messages, 0: off (default 5)")
+    p.add_argument("--can-channel", help="serve on this CAN channel (default: a pseudo-terminal)")
     p.add_argument("--can-interface", default="virtual", help="python-can interface (default: virtual)")
     p.add_argument("--rx-id", type=_int, default=0x7E0, help="ID the board listens on (default 0x7E0)")
     p.add_argument("--tx-id", type=_int, default=0x7E8, help="ID the board sends on (default 0x7E8)")
@@ -397,9 +409,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fd", action="store_true", help="CAN FD frames")
     p.add_argument("-v", "--verbose", action="count", default=0)
     p.add_argument("-q", "--quiet", action="store_true")
-    from ferhal.clihelp import finish  # --version and help defaults, as every ferhal command
-
-    args = finish(p).parse_args(argv)
+    # not ferhal.clihelp: the board imports nothing of ferhal (it is written like firmware)
+    p.add_argument("--version", action="version", version=f"{p.prog} {_version()}")
+    args = p.parse_args(argv)
     level = logging.ERROR if args.quiet else logging.DEBUG if args.verbose > 1 else (
         logging.INFO if args.verbose else logging.WARNING)
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
