@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from ferhal import FerhalError
+from ferhal.clihelp import finish
 
 from .evaluate import IMAGE_SUFFIXES as _SUFFIXES
 
@@ -163,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-o", "--out", default="ferhal-eval", help="folder for confusion.json and confusion.png (default %(default)s)"
     )
     v.set_defaults(func=_eval)
-    return p
+    return finish(p)
 
 
 def main(argv: list[str] | None = None) -> int:
