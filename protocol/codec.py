@@ -147,6 +147,42 @@ def _map_argument(buf: Any, end: int, ai: int) -> tuple[int, int]:
 
 _NEEDS_WIRE_CHECK = frozenset({"f", "f8", "u8", "u4"})
 
+#: Decode bounds (PROTOCOL.md, identical in the C codec): keys a decoder does not know, per
+#: message, and pairs in a map nested inside the message. They keep decode work linear.
+MAX_UNKNOWN_KEYS = 32
+MAX_NESTED_PAIRS = 32
+#: Every key this decoder knows, for some kind.
+KNOWN_KEYS = frozenset({0}).union(key for fields in FIELDS.values() for key, _a, _w, _r in fields)
+
+
+def _check_nested_map(buf: Any, pos: int, end: int) -> None:
+    """Refuse a nested map of more than MAX_NESTED_PAIRS pairs at ``pos``, from its head alone.
+
+    A claim longer than the input is left to parse_item (it reports it as truncated, as C does).
+    """
+    ib = buf[pos]
+    if ib >> 5 != 5:
+        return
+    ai = ib & 0x1F
+    if ai < 24:
+        n, p = ai, pos + 1
+    elif ai <= 27:
+        n, p = _map_argument_at(buf, pos + 1, end, ai)
+    else:
+        return
+    if n > MAX_NESTED_PAIRS and 2 * n <= end - p:
+        raise ProtocolError(
+            f"map at offset {pos} has {n} pairs: a map inside a message may hold at most {MAX_NESTED_PAIRS}"
+            " (too many unknown keys)"
+        )
+
+
+def _map_argument_at(buf: Any, pos: int, end: int, ai: int) -> tuple[int, int]:
+    """The pair count of a map head whose argument starts at ``pos``."""
+    from .cbor import _argument
+
+    return _argument(buf, pos, end, ai, 5)
+
 
 def decode(data: bytes | bytearray | memoryview) -> Message:
     """Parse one protocol v1 message; anything the spec rejects raises ProtocolError.
@@ -175,14 +211,26 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     if 2 * n > end - pos:
         raise ProtocolError(f"map at offset 0 claims {n} pairs, more than the input holds")
     m: dict[Any, Any] = {}
+    unknown = 0
     for _ in range(n):
         if pos < end and buf[pos] < 0x18:
             k = buf[pos]
             pos += 1
         else:
+            if pos < end:
+                _check_nested_map(buf, pos, end)
             k, pos = parse_item(buf, pos, end, 1)
             if type(k) is not int or k < 0:
                 raise ProtocolError(f"map key {_short(k)}: keys must be unsigned integers")
+        if k not in KNOWN_KEYS:
+            unknown += 1
+            if unknown > MAX_UNKNOWN_KEYS:
+                raise ProtocolError(
+                    f"map at offset 0 has too many unknown keys (key {k} is number {unknown}):"
+                    f" a message may hold at most {MAX_UNKNOWN_KEYS}"
+                )
+        if pos < end:
+            _check_nested_map(buf, pos, end)
         v, pos = parse_item(buf, pos, end, 1)
         if k in m:
             raise ProtocolError(f"map at offset 0 has duplicate key {k!r}")

@@ -162,6 +162,13 @@ typedef struct {
 
 #define MAX_DEPTH 2
 
+#ifdef FERHAL_COUNT_STEPS
+unsigned long ferhal_steps;
+#define STEP() (ferhal_steps++)
+#else
+#define STEP() ((void)0)
+#endif
+
 /* Read the head of the item at r->pos and move past it (and past a string's bytes). depth is
  * how many containers enclose the item. Checks everything the Python codec checks while parsing:
  * reserved/indefinite forms, tags, lengths that run past the end, UTF-8, nesting. */
@@ -169,6 +176,7 @@ static int read_head(reader *r, item *it, int depth)
 {
     uint8_t ib;
     size_t left;
+    STEP();
     if (r->pos >= r->end)
         return FERHAL_E_TRUNCATED;
     ib = r->p[r->pos++];
@@ -344,6 +352,7 @@ static void key_of(const reader *r, const item *it, keyval *k)
 
 static int key_equal(const keyval *a, const keyval *b)
 {
+    STEP();
     if (a->cls != b->cls || a->cls == K_OTHER)
         return 0;
     switch (a->cls) {
@@ -354,23 +363,31 @@ static int key_equal(const keyval *a, const keyval *b)
     case K_NONE:
         return 1;
     default:
+#ifdef FERHAL_COUNT_STEPS
+        if (a->n == b->n)
+            ferhal_steps += a->n / 8u; /* memcmp: about one step per 8 bytes */
+#endif
         return a->n == b->n && (a->n == 0u || memcmp(a->s, b->s, a->n) == 0);
     }
 }
 
-/* Skip the rest of an item whose head was read at depth (0 or 1 for containers): its
- * contents are scalars (deeper containers are rejected) and a map's keys must be distinct. */
-static int skip_contents(reader *r, const item *it, int depth)
+/* Skip the rest of an item whose head was read at depth 1 (a value or key of the message map):
+ * its contents are scalars (deeper containers are rejected). With check set, a map's pair count
+ * is bounded (FERHAL_MAX_NESTED_PAIRS) and its keys must be distinct: at most 32 * 31 / 2 key
+ * comparisons, each re-reading two scalar heads, so the work stays linear in the input. */
+static int skip_contents(reader *r, const item *it, int depth, int check)
 {
     uint64_t i, j, count;
     item sub;
     int rc;
     if (it->major != 4u && it->major != 5u)
         return FERHAL_OK;
-    count = it->major == 5u ? 2u * it->val : it->val;
     if (depth != 1)
-        return FERHAL_E_ARG; /* only the message map's values are skipped this way */
-    if (it->major == 4u) {
+        return FERHAL_E_ARG; /* only the message map's keys and values are skipped this way */
+    if (it->major == 5u && check && it->val > FERHAL_MAX_NESTED_PAIRS)
+        return FERHAL_E_TOO_MANY_UNKNOWN;
+    count = it->major == 5u ? 2u * it->val : it->val;
+    if (it->major == 4u || !check) {
         for (i = 0; i < count; i++) {
             rc = read_head(r, &sub, depth + 1);
             if (rc)
@@ -472,6 +489,18 @@ static const field *field_for(unsigned key, unsigned kind)
         if (FIELDS[i].key == key && (FIELDS[i].kind == 0u || FIELDS[i].kind == kind))
             return &FIELDS[i];
     return NULL;
+}
+
+/* A key this decoder knows for some kind (0, the common keys and every kind's own). */
+static int known_key(uint64_t key)
+{
+    size_t i;
+    if (key == 0u)
+        return 1;
+    for (i = 0; i < NFIELDS; i++)
+        if (FIELDS[i].key == key)
+            return 1;
+    return 0;
 }
 
 /* Check the CBOR type of a known key's value (what the value is, not its range). */
@@ -600,10 +629,11 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
     reader r;
     item top, it;
     size_t valpos[NKNOWN]; /* offset of each known key's value; 0: absent (offset 0 is the map) */
+    size_t bigpos[FERHAL_MAX_UNKNOWN_KEYS]; /* offsets of the keys >= NKNOWN seen so far */
     uint64_t i, npairs, kind;
     size_t first;
     int rc;
-    unsigned k;
+    unsigned k, nunknown = 0, nbig = 0;
 
     if (m == NULL || (buf == NULL && len))
         return FERHAL_E_ARG;
@@ -622,57 +652,39 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
     npairs = top.val;
     memset(valpos, 0, sizeof valpos);
 
-    /* pass 1: well-formedness, duplicate keys, where the known keys are */
+    /* pass 1: well-formedness, duplicate keys, where the known keys are. Keys below NKNOWN are
+     * checked against valpos; the (at most FERHAL_MAX_UNKNOWN_KEYS) keys from NKNOWN up against
+     * the offsets in bigpos, so the pass is linear in the input. */
     first = r.pos;
     for (i = 0; i < npairs; i++) {
-        keyval kv, kv2;
         size_t kpos = r.pos;
         rc = read_head(&r, &it, 1);
+        if (rc == FERHAL_OK)
+            rc = skip_contents(&r, &it, 1, 1);
         if (rc)
             return rc;
-        if (it.major == 4u || it.major == 5u) {
-            rc = skip_contents(&r, &it, 1);
-            if (rc)
-                return rc;
-            kv.cls = K_OTHER;
-        } else {
-            key_of(&r, &it, &kv);
-        }
         if (it.major != 0u)
             return FERHAL_E_WRONG_TYPE; /* keys are unsigned integers; as in the Python codec, a
                                            bool, float or text key is refused where it stands */
-        if (it.major == 0u && it.val < NKNOWN) {
+        if (!known_key(it.val) && ++nunknown > FERHAL_MAX_UNKNOWN_KEYS)
+            return FERHAL_E_TOO_MANY_UNKNOWN;
+        if (it.val < NKNOWN) {
             if (valpos[it.val])
                 return FERHAL_E_DUPLICATE_KEY;
             valpos[it.val] = r.pos;
-        }
-        if (kv.cls != K_OTHER && i > 0 && it.val >= NKNOWN) {
-            reader r2;
-            uint64_t j;
-            item ks, vs;
-            r2.p = buf;
-            r2.pos = first;
-            r2.end = kpos;
-            for (j = 0; j < i; j++) {
-                if (read_head(&r2, &ks, 1))
-                    return FERHAL_E_MALFORMED;
-                if (ks.major == 4u || ks.major == 5u) {
-                    if (skip_contents(&r2, &ks, 1))
-                        return FERHAL_E_MALFORMED;
-                    kv2.cls = K_OTHER;
-                } else {
-                    key_of(&r2, &ks, &kv2);
-                }
-                if (key_equal(&kv, &kv2))
+        } else {
+            for (k = 0; k < nbig; k++) {
+                uint64_t other = 0;
+                STEP();
+                (void)get_uint(&r, bigpos[k], &other);
+                if (other == it.val)
                     return FERHAL_E_DUPLICATE_KEY;
-                if (read_head(&r2, &vs, 1) || skip_contents(&r2, &vs, 1))
-                    return FERHAL_E_MALFORMED;
             }
+            bigpos[nbig++] = kpos; /* nbig <= nunknown <= FERHAL_MAX_UNKNOWN_KEYS */
         }
         rc = read_head(&r, &it, 1);
-        if (rc)
-            return rc;
-        rc = skip_contents(&r, &it, 1);
+        if (rc == FERHAL_OK)
+            rc = skip_contents(&r, &it, 1, 1);
         if (rc)
             return rc;
     }
@@ -695,7 +707,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
     for (i = 0; i < npairs; i++) {
         rc = read_head(&r, &it, 1);
         if (rc == FERHAL_OK)
-            rc = skip_contents(&r, &it, 1);
+            rc = skip_contents(&r, &it, 1, 0);
         if (rc)
             return rc;
         if (it.major != 0u)
@@ -710,7 +722,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
         }
         rc = read_head(&r, &it, 1);
         if (rc == FERHAL_OK)
-            rc = skip_contents(&r, &it, 1);
+            rc = skip_contents(&r, &it, 1, 0);
         if (rc)
             return rc;
     }
@@ -848,11 +860,15 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
 typedef struct {
     uint8_t *out;
     size_t cap;
-    size_t pos;
+    size_t pos; /* SIZE_MAX once the size no longer fits in a size_t */
 } writer;
 
 static void put(writer *w, const void *src, size_t n)
 {
+    if (n > SIZE_MAX - w->pos) { /* a frame's data_len near SIZE_MAX: saturate, never wrap */
+        w->pos = SIZE_MAX;
+        return;
+    }
     if (w->out && w->pos <= w->cap && n <= w->cap - w->pos && n)
         memcpy(w->out + w->pos, src, n);
     w->pos += n;
@@ -990,6 +1006,8 @@ int ferhal_encode(const ferhal_message *m, uint8_t *out, size_t cap, size_t *out
     }
     if (out_len)
         *out_len = w.pos;
+    if (w.pos == SIZE_MAX)
+        return FERHAL_E_BUFFER; /* no buffer can hold it */
     if (out == NULL || w.pos > cap)
         return out == NULL ? FERHAL_OK : FERHAL_E_BUFFER;
     return FERHAL_OK;
@@ -1008,7 +1026,7 @@ const char *ferhal_strerror(int code)
     static const char *const names[] = {
         "ok", "not-a-map", "truncated", "trailing-bytes", "indefinite-length", "tag", "missing-key",
         "out-of-range", "wrong-type", "bad-utf8", "duplicate-key", "too-deep", "bad-raw-size", "malformed",
-        "buffer-too-small", "bad-argument", "cobs", "crc", "short", "size",
+        "buffer-too-small", "bad-argument", "cobs", "crc", "short", "size", "too-many-unknown-keys",
     };
     if (code > 0 || -code >= (int)(sizeof names / sizeof names[0]))
         return "unknown";
@@ -1038,15 +1056,16 @@ uint16_t ferhal_crc16(const uint8_t *data, size_t len, uint16_t crc)
  * out + FERHAL_FRAME_BOUND(len) - len <= msg (the writer never overtakes the reader). */
 static int cobs_frame(const uint8_t *msg, size_t len, uint8_t *out, size_t cap, size_t *out_len)
 {
-    uint16_t crc = ferhal_crc16(msg, len, 0xFFFFu);
+    uint16_t crc;
     uint8_t tail[2];
     size_t i, w, code_pos, need = FERHAL_FRAME_BOUND(len);
     uint8_t code = 1;
-    if (cap < need) {
+    if (len > FERHAL_FRAME_MAX_MSG || cap < need) {
         if (out_len)
             *out_len = need;
         return FERHAL_E_BUFFER;
     }
+    crc = ferhal_crc16(msg, len, 0xFFFFu);
     tail[0] = (uint8_t)(crc >> 8);
     tail[1] = (uint8_t)crc;
     code_pos = 0;
@@ -1090,7 +1109,7 @@ int ferhal_encode_framed(const ferhal_message *m, uint8_t *out, size_t cap, size
     if (rc)
         return rc;
     need = FERHAL_FRAME_BOUND(n);
-    if (cap < need) {
+    if (n > FERHAL_FRAME_MAX_MSG || cap < need) {
         if (out_len)
             *out_len = need;
         return FERHAL_E_BUFFER;

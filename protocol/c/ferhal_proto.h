@@ -38,7 +38,9 @@ enum {
     FERHAL_E_COBS = -16,          /* framing: a COBS group runs past the frame's end */
     FERHAL_E_CRC = -17,           /* framing: CRC mismatch */
     FERHAL_E_SHORT = -18,         /* framing: fewer than 3 bytes after COBS */
-    FERHAL_E_SIZE = -19           /* framing: frame longer than the receive buffer */
+    FERHAL_E_SIZE = -19,          /* framing: frame longer than the receive buffer */
+    FERHAL_E_TOO_MANY_UNKNOWN = -20 /* over FERHAL_MAX_UNKNOWN_KEYS unknown keys, or a nested map
+                                       of over FERHAL_MAX_NESTED_PAIRS pairs */
 };
 
 /* ---- message kinds, frame encodings, states ---- */
@@ -66,6 +68,15 @@ enum {
 #define FERHAL_MAX_DETAIL 256u
 #define FERHAL_MAX_DIMENSION 16384u
 #define FERHAL_DEFAULT_MAX_MESSAGE 4096u
+/* Decode bounds (PROTOCOL.md, identical in the Python codec): keys the decoder does not know,
+ * per message, and pairs in a map nested inside the message. They keep decode work linear. */
+#define FERHAL_MAX_UNKNOWN_KEYS 32u
+#define FERHAL_MAX_NESTED_PAIRS 32u
+
+#ifdef FERHAL_COUNT_STEPS
+/* Test builds only: item heads read plus key comparisons made, summed over every decode. */
+extern unsigned long ferhal_steps;
+#endif
 
 /* Kind 1. Real values hold binary16 values (the decoder rounds to them; the encoder rounds). */
 typedef struct {
@@ -139,8 +150,16 @@ float ferhal_half_to_float(uint16_t h);
 /* CRC-16/CCITT-FALSE (poly 0x1021, no reflection, no final xor); start with crc = 0xFFFF. */
 uint16_t ferhal_crc16(const uint8_t *data, size_t len, uint16_t crc);
 
-/* The largest frame a message of msg_len bytes can need, delimiter included. */
-#define FERHAL_FRAME_BOUND(msg_len) ((msg_len) + 3u + ((msg_len) + 2u) / 254u + 1u)
+/* The longest message that can be framed: its frame size still fits in a size_t (odd, so that
+ * the halved comparison below, which keeps -Wtype-limits quiet for constant 0, is exact). */
+#define FERHAL_FRAME_MAX_MSG ((size_t)(SIZE_MAX / 256u * 254u + 1u))
+
+/* The largest frame a message of msg_len bytes can need, delimiter included; SIZE_MAX (which no
+ * buffer can hold, so framing then reports FERHAL_E_BUFFER) for msg_len over FERHAL_FRAME_MAX_MSG,
+ * where the sum would wrap around on a 32-bit target. */
+#define FERHAL_FRAME_BOUND(msg_len) \
+    ((size_t)(msg_len) / 2u > FERHAL_FRAME_MAX_MSG / 2u ? (size_t)SIZE_MAX \
+                                              : (size_t)(msg_len) + 3u + ((size_t)(msg_len) + 2u) / 254u + 1u)
 
 /* Frame message bytes msg[0..len) into out (must not overlap msg). */
 int ferhal_frame_bytes(const uint8_t *msg, size_t len, uint8_t *out, size_t cap, size_t *out_len);

@@ -109,6 +109,12 @@ ACCEPTED = [
     ("many-unknown-keys",
      "b819" + "000101070200036465737239" + "0a01" + "".join(f"18{k:02x}00" for k in range(64, 84)),
      {"kind": "expression", "seq": 7, "stamp": 0, "source": "esr9", "category": 1}),
+    ("32-unknown-keys",
+     "b825" + "000101070200036465737239" + "0a01" + "".join(f"18{k:02x}00" for k in range(64, 96)),
+     {"kind": "expression", "seq": 7, "stamp": 0, "source": "esr9", "category": 1}),
+    ("nested-map-32-pairs",
+     "a6000101070200036465737239" + "0a01" + "1840" + cbor2.dumps({k: 0 for k in range(32)}, canonical=True).hex(),
+     {"kind": "expression", "seq": 7, "stamp": 0, "source": "esr9", "category": 1}),
     ("non-shortest-uint",
      "a5000101190007020003646573723918" + "0a" + "01",
      {"kind": "expression", "seq": 7, "stamp": 0, "source": "esr9", "category": 1}),
@@ -141,6 +147,19 @@ def with_(base: dict, **changes: object) -> dict:
         else:
             d[key] = v
     return d
+
+
+def with_keys(base: dict, keys: object, value: object = 0) -> dict:
+    """``base`` plus each of ``keys`` mapped to ``value``."""
+    return {**base, **{k: value for k in keys}}  # type: ignore[attr-defined]
+
+
+def bomb() -> str:
+    """Issue 18's message: 683 pairs nested under key 32 and 339 unknown top-level keys."""
+    pairs = [(0, 1), (1, 7), (2, 0), (3, "esr9"), (10, 1)]
+    nested = "b902ab" + "".join(cbor2.dumps(k).hex() + "00" for k in range(683))
+    rest = "".join(cbor2.dumps(k).hex() + "00" for k in range(1000, 1339))
+    return ("b9%04x" % (len(pairs) + 1 + 339) + enc_raw(pairs)[2:] + "1820" + nested + rest)
 
 
 _E5 = enc_raw([(0, 1), (1, 7), (2, 0), (3, "esr9")])[2:]       # the first four pairs, no map head
@@ -222,6 +241,18 @@ INVALID = [
     ("state-3", enc(with_(S, k30=3)), "out-of-range", "state is 0..2"),
     ("detail-257", enc(with_(S, k31="x" * 257)), "out-of-range", "detail is at most 256 bytes"),
     ("detail-bytes", enc(with_(S, k31=b"x")), "wrong-type", "detail is a text string"),
+    ("too-many-unknown-keys", enc(with_keys(E, range(64, 97))), "too-many-unknown-keys",
+     "at most 32 keys a decoder does not know"),
+    ("too-many-unknown-small-keys", enc(with_keys(E, [*range(4, 10), 19, *range(24, 30), *range(32, 52)])),
+     "too-many-unknown-keys", "unused keys below 32 count as unknown too"),
+    ("nested-map-33-pairs", enc(with_(E, k64={k: 0 for k in range(33)})), "too-many-unknown-keys",
+     "a nested map holds at most 32 pairs"),
+    ("nested-map-key-33-pairs", "a6" + _E5 + "0a01" + cbor2.dumps({k: 0 for k in range(33)}, canonical=True).hex()
+     + "00", "too-many-unknown-keys", "a map used as a key is bounded the same way"),
+    ("quadratic-bomb", bomb(), "too-many-unknown-keys",
+     "683 nested pairs and 339 unknown keys: 0.67 s in the C codec before the bounds"),
+    ("duplicate-unknown-key", enc_raw([(0, 1), (1, 7), (2, 0), (3, "esr9"), (10, 1), (64, 1), (65, 1), (64, 2)]),
+     "duplicate-key", "an unknown key appears twice"),
     ("reserved-ai", "a5" + _E5 + "0a1c", "malformed", "additional info 28 is reserved"),
     ("stray-break", "a5" + _E5 + "0aff", "malformed", "a break outside an indefinite item"),
     ("simple-under-32", "a6" + _E5 + "0a01" + "1840f810", "malformed", "two-byte simple values start at 32"),

@@ -98,16 +98,32 @@ class Driver:
 
 @pytest.fixture(scope="session")
 def c_build(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The driver built twice: strict warnings only, and with ASan + UBSan."""
+    """The driver built three times: strict warnings only, with ASan + UBSan, and for i386 (-m32, a
+    32-bit size_t as on a microcontroller; Debian package gcc-multilib)."""
     d = tmp_path_factory.mktemp("cbuild")
     srcs = ["ferhal_proto.c", "tests/driver.c"]
     return {
         "plain": build(d / "driver", srcs, ["-O2"]),
         "asan": build(d / "driver_asan", srcs, SANITIZE),
+        "m32": build(d / "driver_m32", srcs, ["-O2", "-m32"]),
     }
 
 
-@pytest.fixture(params=["plain", "asan"])
+@pytest.fixture(scope="session")
+def steps_build(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The driver built with -DFERHAL_COUNT_STEPS: its ``C <hex>`` command reports decode work."""
+    return build(tmp_path_factory.mktemp("steps") / "driver_steps", ["ferhal_proto.c", "tests/driver.c"],
+                 ["-O1", "-DFERHAL_COUNT_STEPS"])
+
+
+@pytest.fixture()
+def steps_driver(steps_build: Path) -> Iterator[Driver]:
+    drv = Driver(steps_build)
+    yield drv
+    drv.close()
+
+
+@pytest.fixture(params=["plain", "asan", "m32"])
 def driver(request: pytest.FixtureRequest, c_build: dict[str, Path]) -> Iterator[Driver]:
     drv = Driver(c_build[request.param])
     yield drv

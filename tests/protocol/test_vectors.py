@@ -85,6 +85,7 @@ KEYWORDS = {
     "too-deep": "deeper",
     "bad-raw-size": "key 23",
     "malformed": "malformed|unexpected 'break'",
+    "too-many-unknown-keys": "too many unknown keys",
 }
 
 

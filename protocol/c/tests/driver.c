@@ -10,6 +10,7 @@
  *                               -> msg <fields> | bad <rule> ... then end dropped=.. frames=..
  *   H <8 hex float bits>        float -> half     -> ok <4 hex>
  *   HF <4 hex half bits>        half -> float     -> ok <8 hex>
+ *   C <hex>                     count (builds with -DFERHAL_COUNT_STEPS): decode -> steps <rule> <n>
  *   X <hex>                     fuzz: decode, deframe, and re-encode what decodes -> ok|err <rule> <dropped>
  *
  * <fields>: space-separated key=value: kind seq stamp source(hex) category confidence(half hex)
@@ -400,6 +401,17 @@ int main(void)
             printf("ok %08lx\n", (unsigned long)b);
         } else if (!strncmp(s, "H ", 2)) {
             printf("ok %04x\n", ferhal_half_from_float(float_of_bits(s + 2)));
+#ifdef FERHAL_COUNT_STEPS
+        } else if (!strncmp(s, "C ", 2)) {
+            size_t len;
+            uint8_t *b = unhex(s + 2, strlen(s) - 2, &len);
+            ferhal_message m;
+            int rc;
+            ferhal_steps = 0;
+            rc = ferhal_decode(len ? b : NULL, len, &m);
+            printf("steps %s %lu\n", ferhal_strerror(rc), ferhal_steps);
+            free(b);
+#endif
         } else if (!strncmp(s, "X ", 2) || !strcmp(s, "X")) {
             cmd_fuzz(s + (s[1] ? 2 : 1));
         } else {
