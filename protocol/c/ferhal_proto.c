@@ -12,6 +12,14 @@
 
 typedef char ferhal_float_is_32_bits[(sizeof(float) == 4) ? 1 : -1];
 
+/* Helpers called from ferhal_decode stay out of line, so their cursors and items do not all
+ * add up in the decoder's own stack frame (that is what bounds the worst-case stack). */
+#if defined(__GNUC__)
+#define NOINLINE __attribute__((noinline))
+#else
+#define NOINLINE
+#endif
+
 /* ====================================================================== floats */
 
 /* Round a real given as sign, unbiased exponent e and 53-bit significand sig (hidden bit at
@@ -375,7 +383,7 @@ static int key_equal(const keyval *a, const keyval *b)
  * its contents are scalars (deeper containers are rejected). With check set, a map's pair count
  * is bounded (FERHAL_MAX_NESTED_PAIRS) and its keys must be distinct: at most 32 * 31 / 2 key
  * comparisons, each re-reading two scalar heads, so the work stays linear in the input. */
-static int skip_contents(reader *r, const item *it, int depth, int check)
+static NOINLINE int skip_contents(reader *r, const item *it, int depth, int check)
 {
     uint64_t i, j, count;
     item sub;
@@ -433,7 +441,7 @@ static int skip_contents(reader *r, const item *it, int depth, int check)
 
 
 /* Read one uint from a value head. */
-static int get_uint(const reader *r, size_t pos, uint64_t *v)
+static NOINLINE int get_uint(const reader *r, size_t pos, uint64_t *v)
 {
     reader c;
     item it;
@@ -504,7 +512,7 @@ static int known_key(uint64_t key)
 }
 
 /* Check the CBOR type of a known key's value (what the value is, not its range). */
-static int check_wire(const reader *r, size_t pos, uint8_t wt)
+static NOINLINE int check_wire(const reader *r, size_t pos, uint8_t wt)
 {
     reader c;
     item it, el;
@@ -555,12 +563,18 @@ static int source_ok(const uint8_t *s, size_t n)
     return 1;
 }
 
+#ifndef FERHAL_NO_FRAMES
 static const uint8_t CHANNELS[5] = {0, 0, 3, 3, 1};
+#endif
 
-/* x in [lo, 1] before rounding (NaN fails every comparison). */
+/* x in [lo, 1] before rounding; NaN is out. On the bits, so a soft-float target needs no float
+ * comparison routines: |x| <= 1.0 is magnitude bits <= 0x3f800000, and -0.0 counts as 0. */
 static int real_ok(float x, int is_signed)
 {
-    return x <= 1.0f && (is_signed ? x >= -1.0f : x >= 0.0f);
+    uint32_t b, mag;
+    memcpy(&b, &x, 4);
+    mag = b & 0x7fffffffu;
+    return mag <= 0x3f800000u && (is_signed || !(b >> 31) || mag == 0u);
 }
 
 /* Range checks shared by encoder and decoder, in the reference's order. */
@@ -591,6 +605,9 @@ static int check_message(const ferhal_message *m)
         return FERHAL_OK;
     }
     case FERHAL_KIND_FRAME: {
+#ifdef FERHAL_NO_FRAMES
+        return FERHAL_E_UNSUPPORTED;
+#else
         const ferhal_frame *f = &m->u.frame;
         if (f->width < 1u || f->width > FERHAL_MAX_DIMENSION || f->height < 1u || f->height > FERHAL_MAX_DIMENSION
             || f->encoding > 4u)
@@ -604,6 +621,7 @@ static int check_message(const ferhal_message *m)
             return FERHAL_E_BAD_RAW_SIZE;
         }
         return FERHAL_OK;
+#endif
     }
     case FERHAL_KIND_STATUS: {
         const ferhal_status *s = &m->u.status;
@@ -698,6 +716,10 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
         return FERHAL_E_WRONG_TYPE;
     if (kind < 1u || kind > 3u)
         return FERHAL_E_OUT_OF_RANGE;
+#ifdef FERHAL_NO_FRAMES
+    if (kind == FERHAL_KIND_FRAME)
+        return FERHAL_E_UNSUPPORTED;
+#endif
     for (k = 0; k < NFIELDS; k++)
         if (FIELDS[k].required && (FIELDS[k].kind == 0u || FIELDS[k].kind == kind) && !valpos[FIELDS[k].key])
             return FERHAL_E_MISSING_KEY;
@@ -818,6 +840,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 e->raw = (uint8_t)v;
                 e->present |= FERHAL_HAS_RAW;
             }
+#ifndef FERHAL_NO_FRAMES
         } else if (kind == FERHAL_KIND_FRAME) {
             ferhal_frame *f = &m->u.frame;
             uint64_t w = 0, hgt = 0, enc = 0;
@@ -837,6 +860,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
             (void)read_head(&c, &it, 1);
             f->data = buf + it.payload;
             f->data_len = (size_t)it.val;
+#endif
         } else {
             ferhal_status *s = &m->u.status;
             (void)get_uint(&r, valpos[30], &v);
@@ -987,6 +1011,7 @@ int ferhal_encode(const ferhal_message *m, uint8_t *out, size_t cap, size_t *out
             put_kv_uint(&w, 17, e->frame);
         if (e->present & FERHAL_HAS_RAW)
             put_kv_uint(&w, 18, e->raw);
+#ifndef FERHAL_NO_FRAMES
     } else if (m->kind == FERHAL_KIND_FRAME) {
         const ferhal_frame *f = &m->u.frame;
         put_kv_uint(&w, 20, f->width);
@@ -995,6 +1020,7 @@ int ferhal_encode(const ferhal_message *m, uint8_t *out, size_t cap, size_t *out
         put_head(&w, 0, 23);
         put_head(&w, 2, f->data_len);
         put(&w, f->data, f->data_len);
+#endif
     } else {
         const ferhal_status *s = &m->u.status;
         put_kv_uint(&w, 30, s->state);
@@ -1027,6 +1053,7 @@ const char *ferhal_strerror(int code)
         "ok", "not-a-map", "truncated", "trailing-bytes", "indefinite-length", "tag", "missing-key",
         "out-of-range", "wrong-type", "bad-utf8", "duplicate-key", "too-deep", "bad-raw-size", "malformed",
         "buffer-too-small", "bad-argument", "cobs", "crc", "short", "size", "too-many-unknown-keys",
+        "unsupported-kind",
     };
     if (code > 0 || -code >= (int)(sizeof names / sizeof names[0]))
         return "unknown";

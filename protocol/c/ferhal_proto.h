@@ -2,6 +2,10 @@
  * ferhal protocol v1 for firmware: a strict CBOR codec for the three message kinds and the
  * byte-stream framing (COBS + CRC-16/CCITT-FALSE), as PROTOCOL.md specifies.
  *
+ * Compile-time option: -DFERHAL_NO_FRAMES leaves frame messages (kind 2) out, for a board that
+ * only takes expressions and sends statuses; a frame then decodes and encodes as
+ * FERHAL_E_UNSUPPORTED ("unsupported-kind"). The byte-stream framing stays.
+ *
  * C99; no dynamic memory; uses nothing from libc beyond <stdint.h>, <stddef.h> and <string.h>;
  * no recursion. Decoded strings and frame data point into the caller's buffer (no copy).
  */
@@ -39,8 +43,9 @@ enum {
     FERHAL_E_CRC = -17,           /* framing: CRC mismatch */
     FERHAL_E_SHORT = -18,         /* framing: fewer than 3 bytes after COBS */
     FERHAL_E_SIZE = -19,          /* framing: frame longer than the receive buffer */
-    FERHAL_E_TOO_MANY_UNKNOWN = -20 /* over FERHAL_MAX_UNKNOWN_KEYS unknown keys, or a nested map
-                                       of over FERHAL_MAX_NESTED_PAIRS pairs */
+    FERHAL_E_TOO_MANY_UNKNOWN = -20, /* over FERHAL_MAX_UNKNOWN_KEYS unknown keys, or a nested map
+                                        of over FERHAL_MAX_NESTED_PAIRS pairs */
+    FERHAL_E_UNSUPPORTED = -21    /* a frame message, in a build with -DFERHAL_NO_FRAMES */
 };
 
 /* ---- message kinds, frame encodings, states ---- */
