@@ -18,7 +18,16 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from ferhal.errors import ConfigError, DriverError
-from ferhal.protocol import DEFAULT_MAX_MESSAGE, Deframer, Message, State, StatusMessage, frame, now_us
+from ferhal.protocol import (
+    DEFAULT_MAX_MESSAGE,
+    Deframer,
+    ExpressionMessage,
+    Message,
+    State,
+    StatusMessage,
+    frame,
+    now_us,
+)
 from ferhal.protocol.errors import FerhalError
 
 PROG = "ferhal-link"
@@ -57,10 +66,15 @@ class LinkBridge:
         self.counts: Counter[str] = Counter()
         self._lock = threading.Lock()
         self._seq = 0
+        self._last_face: ExpressionMessage | None = None
+        self._restore_pending = False
 
     def from_device(self, msg: Message) -> None:
         """A message the device sent: status to its retained topic, the rest to the up topic."""
         if isinstance(msg, StatusMessage):
+            if self._restore_pending:  # the device's first word since it (re)appeared
+                self._restore_pending = False
+                self._restore()
             self.publish(self.status_topic, msg, True)
             self.counts["status_up"] += 1
         else:
@@ -70,6 +84,8 @@ class LinkBridge:
     def deliver(self, msg: Message) -> bool:
         """Send a bus message to the device; False (and counted) when the device is not there."""
         with self._lock:
+            if isinstance(msg, ExpressionMessage):
+                self._last_face = msg  # what the device should show, also after it comes back
             device = self.device
             if device is None:
                 self.counts["down_dropped"] += 1
@@ -85,9 +101,25 @@ class LinkBridge:
         return True
 
     def attach(self, device: DeviceLink | None) -> None:
-        """Set (or clear) the open device that deliver() writes to."""
+        """Set (or clear) the open device that deliver() writes to. A device that (re)appears is sent
+        the last expression delivered, so a board that was unplugged or reset shows the face again:
+        at once, and again with its first status (a board that was still booting lost the first)."""
         with self._lock:
             self.device = device
+            self._restore_pending = device is not None
+        self._restore()
+
+    def _restore(self) -> None:
+        with self._lock:
+            device, face = self.device, self._last_face
+            if device is None or face is None:
+                return
+            try:
+                device.send(face)
+                self.counts["restored"] += 1
+            except (OSError, FerhalError) as exc:
+                self.counts["down_failed"] += 1
+                log.warning("restoring the face on %s failed: %s", device.where, exc)
 
     def device_lost(self, reason: str) -> None:
         """Publish the device's offline status on its behalf (it cannot say so itself)."""

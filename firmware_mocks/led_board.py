@@ -2,7 +2,9 @@
 
 The board shows one colour per expression category (``led_board.toml``) and reports what it
 shows in a status message: on start, on each change, and every ``--heartbeat`` seconds. It counts
-the frames it cannot use. Written from PROTOCOL.md alone, like firmware would be: its CBOR, COBS
+the frames it cannot use; the first bad frame of a run turns its state to fault (a status at once),
+the next expression back to online. The firmware in ``firmware/led_board`` behaves the same.
+Written from PROTOCOL.md alone, like firmware would be: its CBOR, COBS
 and CRC code is its own (a small subset), and it imports nothing of ``ferhal.protocol``, so a
 test of a host link against it can fail for real.
 """
@@ -198,6 +200,9 @@ class LedBoard:
     seq: int = 0
     shown: int = 0
     errors: Counter[str] = field(default_factory=Counter)
+    state: int = ONLINE
+    #: statuses to send now (the fault status of a bad frame), taken by the main loop
+    outbox: list[bytes] = field(default_factory=list)
 
     @property
     def colour(self) -> str:
@@ -213,8 +218,9 @@ class LedBoard:
         what = "off" if self.category is None else self.table["categories"][self.category]
         return f"showing {what} {self.colour}; shown {self.shown}; bad frames {self.bad}"
 
-    def status(self, state: int = ONLINE) -> bytes:
-        """The next status message (advances seq)."""
+    def status(self, state: int | None = None) -> bytes:
+        """The next status message (advances seq); in the board's own state unless ``state`` is given."""
+        state = self.state if state is None else state
         msg = encode_status(self.seq, time.time_ns() // 1000, self.name, state, self.detail())
         self.seq = (self.seq + 1) % (1 << 32)
         return msg
@@ -223,6 +229,9 @@ class LedBoard:
         """Count a bad frame under ``reason`` (a fixed text: the counters stay bounded), log ``detail``."""
         self.errors[reason] += 1
         log.warning("bad frame (%s); %d so far", detail or reason, self.bad)
+        if self.state != FAULT:  # the first of a run is reported at once, the rest by heartbeats
+            self.state = FAULT
+            self.outbox.append(self.status())
 
     def handle(self, message: bytes) -> bytes | None:
         """Take one message; return a status message to send if what the board shows changed."""
@@ -240,9 +249,10 @@ class LedBoard:
             self.bad_frame(f"message: {exc.reason}", f"message: {exc}")
             return None
         self.shown += 1
-        if category == self.category:
+        if category == self.category and self.state == ONLINE:
             return None
         self.category = category
+        self.state = ONLINE
         log.info("showing %s %s", self.table["categories"][category], self.colour)
         return self.status()
 
@@ -370,8 +380,14 @@ def run(board: LedBoard, transport: Any, stop: threading.Event, heartbeat: float
             messages = receiver.feed(transport.read(timeout))
         else:
             messages = transport.read_messages(timeout)
+        for reply in board.outbox:  # fault statuses of bad frames, in order
+            transport.write_message(reply)
+        board.outbox.clear()
         for message in messages:
             reply = board.handle(message)
+            for early in board.outbox:
+                transport.write_message(early)
+            board.outbox.clear()
             if reply is not None:
                 transport.write_message(reply)
         if next_beat is not None and time.monotonic() >= next_beat:
