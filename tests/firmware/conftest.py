@@ -300,3 +300,20 @@ def processes() -> Iterator[Callable[..., subprocess.Popen[Any]]]:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+
+@pytest.fixture()
+def c_driver_build() -> Callable[..., Path]:
+    """Build protocol/c's test driver with the host gcc and extra flags: (folder, *flags) -> executable."""
+
+    def build(folder: Path, *flags: str) -> Path:
+        proto = ROOT / "protocol" / "c"
+        gcc = tool_or_fail("gcc", "gcc")
+        exe = folder / "driver"
+        cmd = [gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O1", *flags, "-I", str(proto),
+               str(proto / "ferhal_proto.c"), str(proto / "tests" / "driver.c"), "-o", str(exe)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        return exe
+
+    return build

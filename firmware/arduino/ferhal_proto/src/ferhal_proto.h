@@ -1,0 +1,1 @@
+../../../../protocol/c/ferhal_proto.h
