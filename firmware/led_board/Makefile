@@ -48,10 +48,16 @@ $(BUILD)/led_board.elf: $(OBJS) $(HERE)lm3s6965.ld
 $(BUILD)/led_board.bin: $(BUILD)/led_board.elf
 	$(CROSS)objcopy -O binary $< $@
 
+# bench/firmware.py: instruction counts of the codec (run in QEMU with -icount shift=0)
+bench: $(BUILD)/bench.elf
+
+$(BUILD)/bench.elf: $(BUILD)/bench.o $(BUILD)/startup.o $(BUILD)/ferhal_proto.o $(HERE)lm3s6965.ld
+	$(CC) $(LDFLAGS:led_board.map=bench.map) $(BUILD)/bench.o $(BUILD)/startup.o $(BUILD)/ferhal_proto.o $(LIBS) -o $@
+
 report: $(BUILD)/led_board.elf
 	$(PYTHON) $(HERE)size_report.py --size $(SIZE) --elf $< --objects $(BUILD) | tee $(BUILD)/size_report.txt
 
 clean:
 	rm -rf $(BUILD)
 
-.PHONY: all report clean
+.PHONY: all bench report clean

@@ -157,6 +157,7 @@ typedef struct {
     const uint8_t *p;
     size_t pos;
     size_t end;
+    uint8_t trusted; /* re-reading input already checked: text is not validated again */
 } reader;
 
 /* One item's head. For strings val is the length and payload the offset of the bytes; for
@@ -188,6 +189,13 @@ static int read_head(reader *r, item *it, int depth)
     if (r->pos >= r->end)
         return FERHAL_E_TRUNCATED;
     ib = r->p[r->pos++];
+    if (ib < 0x18u) { /* a small unsigned integer: most keys and values, so the short way */
+        it->major = 0;
+        it->ai = ib;
+        it->val = ib;
+        it->payload = r->pos;
+        return FERHAL_OK;
+    }
     it->major = (uint8_t)(ib >> 5);
     it->ai = (uint8_t)(ib & 0x1fu);
     left = r->end - r->pos;
@@ -216,7 +224,7 @@ static int read_head(reader *r, item *it, int depth)
     case 3:
         if (it->val > left)
             return FERHAL_E_TRUNCATED;
-        if (it->major == 3 && !utf8_valid(r->p + r->pos, (size_t)it->val))
+        if (it->major == 3 && !r->trusted && !utf8_valid(r->p + r->pos, (size_t)it->val))
             return FERHAL_E_BAD_UTF8;
         r->pos += (size_t)it->val;
         return FERHAL_OK;
@@ -418,6 +426,7 @@ static NOINLINE int skip_contents(reader *r, const item *it, int depth, int chec
                 r2.p = r->p;
                 r2.pos = first;
                 r2.end = kpos;
+                r2.trusted = 1;
                 for (j = 0; j < i; j++) {
                     item ks, vs;
                     if (read_head(&r2, &ks, depth + 1) || read_head(&r2, &vs, depth + 1))
@@ -448,6 +457,7 @@ static NOINLINE int get_uint(const reader *r, size_t pos, uint64_t *v)
     c.p = r->p;
     c.pos = pos;
     c.end = r->end;
+    c.trusted = 1;
     if (read_head(&c, &it, 1) || it.major != 0u)
         return FERHAL_E_WRONG_TYPE;
     *v = it.val;
@@ -462,6 +472,13 @@ static int half_of_item(const item *it, uint16_t *h, int is_signed)
     uint64_t mag;
     if (it->major != 7u || it->ai < 25u || it->ai > 27u)
         return FERHAL_E_WRONG_TYPE;
+    if (it->ai == 25u) { /* already a half (what encoders send): range-check its bits */
+        uint16_t hb = (uint16_t)it->val, hmag = (uint16_t)(hb & 0x7fffu);
+        if (hmag > 0x3c00u || ((hb >> 15) && hmag != 0u && !is_signed))
+            return FERHAL_E_OUT_OF_RANGE; /* > 1.0, inf, NaN, or negative where it may not be */
+        *h = hb;
+        return FERHAL_OK;
+    }
     b = f64_bits_of(it);
     mag = b & ~(UINT64_C(1) << 63);
     if (mag > UINT64_C(0x3ff0000000000000)) /* > 1.0, inf, NaN */
@@ -490,25 +507,32 @@ static const field FIELDS[] = {
 };
 #define NFIELDS (sizeof FIELDS / sizeof FIELDS[0])
 
+/* The required keys of each kind as bits (FIELDS' required column): kind, seq, stamp, source and
+ * category; the four frame keys; state. */
+#define REQ_COMMON ((1ul << 0) | (1ul << 1) | (1ul << 2) | (1ul << 3))
+static const uint32_t REQUIRED[4] = {
+    0, REQ_COMMON | (1ul << 10), REQ_COMMON | (1ul << 20) | (1ul << 21) | (1ul << 22) | (1ul << 23),
+    REQ_COMMON | (1ul << 30),
+};
+
+/* FIELDS' index + 1 for each key below NKNOWN (0: not a field), so lookups take no search. */
+static const uint8_t FIELD_AT[NKNOWN] = {
+    0, 1, 2, 3, 0, 0, 0, 0, 0, 0, 4, 5, 6, 7, 8, 9, 10, 11, 12, 0, 13, 14, 15, 16, 0, 0, 0, 0, 0, 0, 17, 18,
+};
+
 static const field *field_for(unsigned key, unsigned kind)
 {
-    size_t i;
-    for (i = 0; i < NFIELDS; i++)
-        if (FIELDS[i].key == key && (FIELDS[i].kind == 0u || FIELDS[i].kind == kind))
-            return &FIELDS[i];
-    return NULL;
+    const field *f;
+    if (key >= NKNOWN || !FIELD_AT[key])
+        return NULL;
+    f = &FIELDS[FIELD_AT[key] - 1u];
+    return (f->kind == 0u || f->kind == kind) ? f : NULL;
 }
 
 /* A key this decoder knows for some kind (0, the common keys and every kind's own). */
 static int known_key(uint64_t key)
 {
-    size_t i;
-    if (key == 0u)
-        return 1;
-    for (i = 0; i < NFIELDS; i++)
-        if (FIELDS[i].key == key)
-            return 1;
-    return 0;
+    return key == 0u || (key < NKNOWN && FIELD_AT[key] != 0u);
 }
 
 /* Check the CBOR type of a known key's value (what the value is, not its range). */
@@ -520,6 +544,7 @@ static NOINLINE int check_wire(const reader *r, size_t pos, uint8_t wt)
     c.p = r->p;
     c.pos = pos;
     c.end = r->end;
+    c.trusted = 1;
     if (read_head(&c, &it, 1))
         return FERHAL_E_MALFORMED; /* cannot happen: already parsed */
     switch (wt) {
@@ -642,16 +667,42 @@ static int check_message(const ferhal_message *m)
     }
 }
 
+/* Zero *m field by field: a small target's size-optimised memset goes byte by byte, and this is
+ * on the path of every decode. */
+static void clear_message(ferhal_message *m)
+{
+    unsigned i;
+    m->seq = 0;
+    m->stamp = 0;
+    m->u.expr.category = 0;
+    m->u.expr.raw = 0;
+    m->u.expr.present = 0;
+    m->u.expr.confidence = 0.0f;
+    m->u.expr.valence = 0.0f;
+    m->u.expr.arousal = 0.0f;
+    for (i = 0; i < 8u; i++) {
+        m->u.expr.scores[i] = 0.0f;
+        m->u.expr.votes[i] = 0;
+    }
+    for (i = 0; i < 4u; i++)
+        m->u.expr.face[i] = 0;
+    m->u.expr.frame = 0;
+}
+
 int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
 {
     reader r;
     item top, it;
-    size_t valpos[NKNOWN]; /* offset of each known key's value; 0: absent (offset 0 is the map) */
+    size_t valpos[NKNOWN]; /* offset of each key's value below NKNOWN, where its bit in seen is set */
+    uint32_t seen = 0;
     size_t bigpos[FERHAL_MAX_UNKNOWN_KEYS]; /* offsets of the keys >= NKNOWN seen so far */
     uint64_t i, npairs, kind;
     size_t first;
     int rc;
-    unsigned k, nunknown = 0, nbig = 0;
+    unsigned k, nunknown = 0, nbig = 0, early_kind = 0;
+    uint64_t key;
+    size_t vpos;
+    int wire_err = 0;
 
     if (m == NULL || (buf == NULL && len))
         return FERHAL_E_ARG;
@@ -664,11 +715,11 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
     r.p = buf;
     r.pos = 0;
     r.end = len;
+    r.trusted = 0;
     rc = read_head(&r, &top, 0);
     if (rc)
         return rc;
     npairs = top.val;
-    memset(valpos, 0, sizeof valpos);
 
     /* pass 1: well-formedness, duplicate keys, where the known keys are. Keys below NKNOWN are
      * checked against valpos; the (at most FERHAL_MAX_UNKNOWN_KEYS) keys from NKNOWN up against
@@ -677,7 +728,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
     for (i = 0; i < npairs; i++) {
         size_t kpos = r.pos;
         rc = read_head(&r, &it, 1);
-        if (rc == FERHAL_OK)
+        if (rc == FERHAL_OK && (it.major == 4u || it.major == 5u))
             rc = skip_contents(&r, &it, 1, 1);
         if (rc)
             return rc;
@@ -687,8 +738,9 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
         if (!known_key(it.val) && ++nunknown > FERHAL_MAX_UNKNOWN_KEYS)
             return FERHAL_E_TOO_MANY_UNKNOWN;
         if (it.val < NKNOWN) {
-            if (valpos[it.val])
+            if (seen & ((uint32_t)1 << it.val))
                 return FERHAL_E_DUPLICATE_KEY;
+            seen |= (uint32_t)1 << it.val;
             valpos[it.val] = r.pos;
         } else {
             for (k = 0; k < nbig; k++) {
@@ -700,17 +752,29 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
             }
             bigpos[nbig++] = kpos; /* nbig <= nunknown <= FERHAL_MAX_UNKNOWN_KEYS */
         }
+        key = it.val;
+        vpos = r.pos;
         rc = read_head(&r, &it, 1);
-        if (rc == FERHAL_OK)
+        if (rc == FERHAL_OK && (it.major == 4u || it.major == 5u))
             rc = skip_contents(&r, &it, 1, 1);
         if (rc)
             return rc;
+        /* messages start with key 0 (deterministic encoders sort keys): then the kind is known
+         * from the first pair and value types are checked here, the first error in wire order
+         * kept for after the checks that come before it (the Python codec's order) */
+        if (i == 0u && key == 0u && it.major == 0u && it.val >= 1u && it.val <= 3u)
+            early_kind = (unsigned)it.val;
+        else if (early_kind && !wire_err && key < NKNOWN) {
+            const field *f = field_for((unsigned)key, early_kind);
+            if (f)
+                wire_err = check_wire(&r, vpos, f->wt);
+        }
     }
     if (r.pos != r.end)
         return FERHAL_E_TRAILING;
 
     /* kind and required keys */
-    if (!valpos[0])
+    if (!(seen & 1u))
         return FERHAL_E_MISSING_KEY;
     if (get_uint(&r, valpos[0], &kind))
         return FERHAL_E_WRONG_TYPE;
@@ -720,12 +784,18 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
     if (kind == FERHAL_KIND_FRAME)
         return FERHAL_E_UNSUPPORTED;
 #endif
-    for (k = 0; k < NFIELDS; k++)
-        if (FIELDS[k].required && (FIELDS[k].kind == 0u || FIELDS[k].kind == kind) && !valpos[FIELDS[k].key])
-            return FERHAL_E_MISSING_KEY;
+    if ((seen & REQUIRED[kind]) != REQUIRED[kind])
+        return FERHAL_E_MISSING_KEY;
 
-    /* pass 2, in wire order: key types and the CBOR types of known keys */
+    /* pass 2, in wire order: key types and the CBOR types of known keys (done in pass 1 already
+     * when the message starts with its kind) */
+    if (early_kind) {
+        if (wire_err)
+            return wire_err;
+        npairs = 0;
+    }
     r.pos = first;
+    r.trusted = 1;
     for (i = 0; i < npairs; i++) {
         rc = read_head(&r, &it, 1);
         if (rc == FERHAL_OK)
@@ -750,13 +820,14 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
     }
 
     /* fill the message (types are known to be right now) */
-    memset(m, 0, sizeof *m);
+    clear_message(m);
     m->kind = (uint8_t)kind;
     {
         uint64_t v = 0;
         reader c;
         c.p = buf;
         c.end = len;
+        c.trusted = 1;
         c.pos = valpos[3];
         (void)read_head(&c, &it, 1);
         m->source = (const char *)(buf + it.payload);
@@ -776,7 +847,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
             if (v > 7u)
                 return FERHAL_E_OUT_OF_RANGE;
             e->category = (uint8_t)v;
-            if (valpos[11]) {
+            if (seen & ((uint32_t)1 << 11)) {
                 c.pos = valpos[11];
                 (void)read_head(&c, &it, 1);
                 if ((rc = half_of_item(&it, &h, 0)) != 0)
@@ -784,7 +855,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 e->confidence = ferhal_half_to_float(h);
                 e->present |= FERHAL_HAS_CONFIDENCE;
             }
-            if (valpos[12]) {
+            if (seen & ((uint32_t)1 << 12)) {
                 c.pos = valpos[12];
                 (void)read_head(&c, &it, 1);
                 for (k = 0; k < 8u; k++) {
@@ -793,7 +864,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 }
                 e->present |= FERHAL_HAS_VOTES;
             }
-            if (valpos[13]) {
+            if (seen & ((uint32_t)1 << 13)) {
                 c.pos = valpos[13];
                 (void)read_head(&c, &it, 1);
                 for (k = 0; k < 8u; k++) {
@@ -804,7 +875,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 }
                 e->present |= FERHAL_HAS_SCORES;
             }
-            if (valpos[14]) {
+            if (seen & ((uint32_t)1 << 14)) {
                 c.pos = valpos[14];
                 (void)read_head(&c, &it, 1);
                 if ((rc = half_of_item(&it, &h, 1)) != 0)
@@ -812,7 +883,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 e->valence = ferhal_half_to_float(h);
                 e->present |= FERHAL_HAS_VALENCE;
             }
-            if (valpos[15]) {
+            if (seen & ((uint32_t)1 << 15)) {
                 c.pos = valpos[15];
                 (void)read_head(&c, &it, 1);
                 if ((rc = half_of_item(&it, &h, 0)) != 0)
@@ -820,7 +891,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 e->arousal = ferhal_half_to_float(h);
                 e->present |= FERHAL_HAS_AROUSAL;
             }
-            if (valpos[16]) {
+            if (seen & ((uint32_t)1 << 16)) {
                 c.pos = valpos[16];
                 (void)read_head(&c, &it, 1);
                 for (k = 0; k < 4u; k++) {
@@ -829,11 +900,11 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 }
                 e->present |= FERHAL_HAS_FACE;
             }
-            if (valpos[17]) {
+            if (seen & ((uint32_t)1 << 17)) {
                 (void)get_uint(&r, valpos[17], &e->frame);
                 e->present |= FERHAL_HAS_FRAME;
             }
-            if (valpos[18]) {
+            if (seen & ((uint32_t)1 << 18)) {
                 (void)get_uint(&r, valpos[18], &v);
                 if (v > 7u)
                     return FERHAL_E_OUT_OF_RANGE;
@@ -863,11 +934,14 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
 #endif
         } else {
             ferhal_status *s = &m->u.status;
+            s->has_detail = 0;
+            s->detail = NULL;
+            s->detail_len = 0;
             (void)get_uint(&r, valpos[30], &v);
             if (v > 2u)
                 return FERHAL_E_OUT_OF_RANGE;
             s->state = (uint8_t)v;
-            if (valpos[31]) {
+            if (seen & ((uint32_t)1 << 31)) {
                 c.pos = valpos[31];
                 (void)read_head(&c, &it, 1);
                 s->has_detail = 1;
@@ -876,7 +950,8 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
             }
         }
     }
-    return check_message(m);
+    /* an expression's fields were all range-checked as they were filled in */
+    return kind == FERHAL_KIND_EXPRESSION ? FERHAL_OK : check_message(m);
 }
 
 /* ====================================================================== encoding */
@@ -893,8 +968,17 @@ static void put(writer *w, const void *src, size_t n)
         w->pos = SIZE_MAX;
         return;
     }
-    if (w->out && w->pos <= w->cap && n <= w->cap - w->pos && n)
-        memcpy(w->out + w->pos, src, n);
+    if (w->out && w->pos <= w->cap && n <= w->cap - w->pos && n) {
+        if (n <= 9u) { /* heads and halves: a call to memcpy costs more than the copy */
+            const uint8_t *b = (const uint8_t *)src;
+            uint8_t *o = w->out + w->pos;
+            size_t i;
+            for (i = 0; i < n; i++)
+                o[i] = b[i];
+        } else {
+            memcpy(w->out + w->pos, src, n);
+        }
+    }
     w->pos += n;
 }
 
