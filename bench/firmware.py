@@ -30,6 +30,7 @@ from pathlib import Path
 
 import serial
 
+from ferhal import Expression
 from ferhal.protocol import Deframer, ExpressionMessage, StatusMessage, frame
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,7 +61,8 @@ def sizes(tmp: Path) -> list[dict[str, object]]:
         for frames in ("1", "0"):
             build = make(tmp / f"{cpu}-{frames}", f"CPU={cpu}", f"FRAMES={frames}")
             rep = json.loads((build / "size_report.json").read_text())
-            flags = [f"-mcpu={cpu}", "-mthumb", "-ffunction-sections"] + ([] if frames == "1" else ["-DFERHAL_NO_FRAMES"])
+            flags = [f"-mcpu={cpu}", "-mthumb", "-ffunction-sections"]
+            flags += [] if frames == "1" else ["-DFERHAL_NO_FRAMES"]
             rows.append({"target": cpu, "frames": frames == "1",
                          "codec_object": object_size("arm-none-eabi-gcc", "arm-none-eabi-size", flags, tmp,
                                                      f"{cpu}{frames}"),
@@ -93,7 +95,7 @@ def x86_ns(tmp: Path) -> dict[str, float]:
 def burst(port: serial.SerialBase, n: int) -> float:
     """Send n expressions (alternating happy/sad) at once; seconds until a status says all n were shown."""
     d = Deframer()
-    frames = b"".join(frame(ExpressionMessage(seq=i, stamp=i, source="bench", category=1 + (i % 2)))
+    frames = b"".join(frame(ExpressionMessage(seq=i, stamp=i, source="bench", category=Expression(1 + (i % 2))))
                       for i in range(n))
     port.reset_input_buffer()
     t0 = time.perf_counter()
@@ -117,7 +119,7 @@ def warm(port: serial.SerialBase, boot: bool) -> None:
     while boot and not any(isinstance(m, StatusMessage) for m in d.feed(port.read(max(1, port.in_waiting)))):
         if time.monotonic() > deadline:
             raise RuntimeError("no boot status")
-    port.write(frame(ExpressionMessage(seq=0, stamp=0, source="bench", category=2)))
+    port.write(frame(ExpressionMessage(seq=0, stamp=0, source="bench", category=Expression.SAD)))
     while time.monotonic() < deadline:
         if any("shown 1;" in (m.detail or "") for m in d.feed(port.read(max(1, port.in_waiting)))
                if isinstance(m, StatusMessage)):
@@ -154,7 +156,7 @@ def uart_rates(tmp: Path, n: int) -> dict[str, float]:
         mock.terminate()
         qemu.wait()
         mock.wait()
-    framed = len(frame(ExpressionMessage(seq=1000, stamp=1000, source="bench", category=1)))
+    framed = len(frame(ExpressionMessage(seq=1000, stamp=1000, source="bench", category=Expression.HAPPY)))
     return {"qemu": n / t_qemu, "mock": n / t_mock, "line": 115200 / 10 / framed, "framed_bytes": framed}
 
 

@@ -380,8 +380,8 @@ def run(board: LedBoard, transport: Any, stop: threading.Event, heartbeat: float
             messages = receiver.feed(transport.read(timeout))
         else:
             messages = transport.read_messages(timeout)
-        for reply in board.outbox:  # fault statuses of bad frames, in order
-            transport.write_message(reply)
+        for fault in board.outbox:  # fault statuses of bad frames, in order
+            transport.write_message(fault)
         board.outbox.clear()
         for message in messages:
             reply = board.handle(message)

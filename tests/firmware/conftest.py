@@ -140,7 +140,7 @@ class Uart:
     """A host end of the board's serial line: frames out, statuses in (the Python codec decodes them)."""
 
     def __init__(self, url: str) -> None:
-        self.port = serial.serial_for_url(url, baudrate=115200, timeout=0.05)
+        self.port = serial.serial_for_url(url, baudrate=115200, timeout=0.01)
         self.deframer = Deframer()
         self.statuses: list[StatusMessage] = []
         self.seq = 0
@@ -171,7 +171,7 @@ class Uart:
             if time.monotonic() > deadline:
                 shown = [s.detail for s in self.statuses[-5:]]
                 pytest.fail(f"no {what} within {timeout:g} s; last statuses: {shown}")
-            self.poll(0.05)
+            self.poll(0.01)
 
     def expression(self, category: int) -> bytes:
         self.seq += 1
