@@ -217,7 +217,7 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
             k = buf[pos]
             pos += 1
         else:
-            if pos < end:
+            if pos < end and 0xA0 <= buf[pos] < 0xC0:  # a map as a key: refused below, bounded first
                 _check_nested_map(buf, pos, end)
             k, pos = parse_item(buf, pos, end, 1)
             if type(k) is not int or k < 0:
@@ -229,7 +229,7 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
                     f"map at offset 0 has too many unknown keys (key {k} is number {unknown}):"
                     f" a message may hold at most {MAX_UNKNOWN_KEYS}"
                 )
-        if pos < end:
+        if pos < end and 0xA0 <= buf[pos] < 0xC0:  # a map value: bounded from its head
             _check_nested_map(buf, pos, end)
         v, pos = parse_item(buf, pos, end, 1)
         if k in m:
