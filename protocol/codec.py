@@ -147,7 +147,7 @@ def _map_argument(buf: Any, end: int, ai: int) -> tuple[int, int]:
 
 _NEEDS_WIRE_CHECK = frozenset({"f", "f8", "u8", "u4"})
 
-#: Decode bounds (PROTOCOL.md, identical in the C codec): keys a decoder does not know, per
+#: Decode bounds (docs/PROTOCOL.md, identical in the C codec): keys a decoder does not know, per
 #: message, and pairs in a map nested inside the message. They keep decode work linear.
 MAX_UNKNOWN_KEYS = 32
 MAX_NESTED_PAIRS = 32

@@ -3,7 +3,7 @@
 
 #include <string.h>
 
-/* firmware_mocks/led_board.toml: categories in PROTOCOL.md order, then "off". */
+/* firmware_mocks/led_board.toml: categories in docs/PROTOCOL.md order, then "off". */
 static const char *const NAMES[9] = {"neutral", "happy", "sad", "surprise", "fear", "disgust", "anger", "contempt",
                                      "off"};
 static const uint8_t COLOURS[9][3] = {

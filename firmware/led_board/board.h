@@ -12,7 +12,7 @@
 #include "ferhal_proto.h"
 
 #ifndef BOARD_MAX_MESSAGE
-#define BOARD_MAX_MESSAGE FERHAL_DEFAULT_MAX_MESSAGE /* PROTOCOL.md's serial default */
+#define BOARD_MAX_MESSAGE FERHAL_DEFAULT_MAX_MESSAGE /* docs/PROTOCOL.md's serial default */
 #endif
 
 /* The longest status frame the board sends (detail <= 256 bytes). */

@@ -73,7 +73,7 @@ enum {
 #define FERHAL_MAX_DETAIL 256u
 #define FERHAL_MAX_DIMENSION 16384u
 #define FERHAL_DEFAULT_MAX_MESSAGE 4096u
-/* Decode bounds (PROTOCOL.md, identical in the Python codec): keys the decoder does not know,
+/* Decode bounds (docs/PROTOCOL.md, identical in the Python codec): keys the decoder does not know,
  * per message, and pairs in a map nested inside the message. They keep decode work linear. */
 #define FERHAL_MAX_UNKNOWN_KEYS 32u
 #define FERHAL_MAX_NESTED_PAIRS 32u

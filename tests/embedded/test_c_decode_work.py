@@ -1,5 +1,5 @@
 """Decode work in the C codec is linear in the input: counted in steps (item heads read and key
-comparisons, -DFERHAL_COUNT_STEPS), never timed. PROTOCOL.md bounds unknown keys and nested pairs at 32."""
+comparisons, -DFERHAL_COUNT_STEPS), never timed. docs/PROTOCOL.md bounds unknown keys and nested pairs at 32."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from ferhal.protocol import ProtocolError, decode
 from ferhal.protocol.testvectors import load
 
-#: PROTOCOL.md: at most 32 unknown keys per message and 32 pairs per nested map; each nested map
+#: docs/PROTOCOL.md: at most 32 unknown keys per message and 32 pairs per nested map; each nested map
 #: then costs at most 32 * 31 / 2 key comparisons, so no input may cost more than this per byte.
 STEPS_PER_BYTE = 32
 HEAD = {0: 1, 1: 7, 2: 0, 3: "esr9", 10: 1}

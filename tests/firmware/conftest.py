@@ -24,7 +24,7 @@ from ferhal.protocol import Deframer, ExpressionMessage, StatusMessage, frame
 
 ROOT = Path(__file__).resolve().parents[2]
 FIRMWARE = ROOT / "firmware" / "led_board"
-#: firmware_mocks/led_board.toml, as literals: the category names in PROTOCOL.md order and colours.
+#: firmware_mocks/led_board.toml, as literals: the category names in docs/PROTOCOL.md order and colours.
 COLOURS = {
     0: ("neutral", "#ffffff"), 1: ("happy", "#ffd700"), 2: ("sad", "#1e90ff"), 3: ("surprise", "#ff8c00"),
     4: ("fear", "#8a2be2"), 5: ("disgust", "#32cd32"), 6: ("anger", "#ff0000"), 7: ("contempt", "#8b4513"),

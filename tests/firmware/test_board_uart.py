@@ -10,7 +10,7 @@ import pytest
 
 from ferhal.protocol import ExpressionMessage, State, frame, frame_bytes
 
-#: firmware_mocks/led_board.toml: category (PROTOCOL.md code) -> name and colour
+#: firmware_mocks/led_board.toml: category (docs/PROTOCOL.md code) -> name and colour
 COLOURS = {
     0: ("neutral", "#ffffff"), 1: ("happy", "#ffd700"), 2: ("sad", "#1e90ff"), 3: ("surprise", "#ff8c00"),
     4: ("fear", "#8a2be2"), 5: ("disgust", "#32cd32"), 6: ("anger", "#ff0000"), 7: ("contempt", "#8b4513"),
@@ -61,7 +61,7 @@ def _good_body() -> bytes:
     return frame(ExpressionMessage(seq=1, stamp=2, source="host", category=5))[:-1]
 
 
-# (what is sent, bad frames it adds): PROTOCOL.md §2 -- a bad frame is dropped, counted, and the
+# (what is sent, bad frames it adds): docs/PROTOCOL.md §2 -- a bad frame is dropped, counted, and the
 # receiver resynchronises at the next 0x00; bytes 0x00 between frames are idle fill.
 BAD_INPUT = {
     "garbage": (bytes(range(1, 200)) * 3 + b"\x00", 1),
