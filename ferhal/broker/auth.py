@@ -64,9 +64,15 @@ def hash_password(password: bytes, n: int = SCRYPT_N, r: int = SCRYPT_R, p: int 
     return PasswordHash(n, r, p, salt, digest)
 
 
+# A name holding one of these would widen a %u / %c ACL pattern into a wildcard (CVE-2017-7650 class).
+PATTERN_UNSAFE = frozenset("+#/")
+
+
 def _check_user(user: str) -> None:
     if not user or ":" in user or "\n" in user or "\r" in user or user.startswith("#"):
         raise ConfigError(f"user name {user!r}: must be non-empty, without ':' or line breaks, not starting with '#'")
+    if PATTERN_UNSAFE.intersection(user):
+        raise ConfigError(f"user name {user!r}: must not contain '+', '#' or '/' (they would widen %u ACL patterns)")
 
 
 def parse_password_file(text: str, where: str = "users file") -> dict[str, PasswordHash]:
@@ -185,11 +191,17 @@ class Acl:
 
     @staticmethod
     def _expand(pattern: str, username: str | None, client_id: str) -> str | None:
+        """The pattern with %u / %c substituted; None (the pattern is denied) when the name it needs is
+        missing or holds '+', '#' or '/', which would turn the pattern into a wider filter."""
         if "%u" in pattern:
-            if username is None:
+            if username is None or PATTERN_UNSAFE.intersection(username):
                 return None
             pattern = pattern.replace("%u", username)
-        return pattern.replace("%c", client_id)
+        if "%c" in pattern:
+            if PATTERN_UNSAFE.intersection(client_id):
+                return None
+            pattern = pattern.replace("%c", client_id)
+        return pattern
 
     def can_publish(self, username: str | None, client_id: str, topic: str) -> bool:
         """True when the user may publish to ``topic``."""

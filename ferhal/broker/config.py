@@ -31,7 +31,9 @@ class BrokerConfig:
     max_connections: int = 1024
     max_queued_messages: int = 1000
     max_inflight: int = 20
-    connect_timeout: float = 10.0
+    connect_timeout: float = 5.0
+    max_pending: int = 256  # connections that have not sent CONNECT yet; a new one evicts the oldest
+    write_stall_timeout: float | None = None  # None: 1.5 x the client's keep-alive, 30 s without one
     max_retained: int = 100_000
     max_sessions: int = 10_000  # live + offline persistent; the oldest offline one is evicted for a new one
     max_subscriptions: int = 10_000  # topic filters per client; beyond it SUBACK 0x80
@@ -91,6 +93,10 @@ class BrokerConfig:
             raise ConfigError(f"limits.max_packet_size: {self.max_packet_size} is over MQTT's 268435460")
         if self.max_inflight > 65535:
             raise ConfigError(f"limits.max_inflight: {self.max_inflight} must be at most 65535")
+        if self.max_pending < 1:
+            raise ConfigError(f"limits.max_pending: {self.max_pending} must be at least 1")
+        if self.write_stall_timeout is not None and self.write_stall_timeout <= 0:
+            raise ConfigError(f"limits.write_stall_timeout: {self.write_stall_timeout} must be > 0")
         if self.connect_timeout <= 0:
             raise ConfigError(f"limits.connect_timeout: {self.connect_timeout} must be > 0")
         if self.sys_interval < 0:
@@ -111,6 +117,8 @@ _SCHEMA: dict[str, dict[str, tuple[str, type | tuple[type, ...]]]] = {
         "max_queued_messages": ("max_queued_messages", int),
         "max_inflight": ("max_inflight", int),
         "connect_timeout": ("connect_timeout", (int, float)),
+        "max_pending": ("max_pending", int),
+        "write_stall_timeout": ("write_stall_timeout", (int, float)),
         "max_retained": ("max_retained", int),
         "max_sessions": ("max_sessions", int),
         "max_subscriptions": ("max_subscriptions", int),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import ipaddress
 import logging
 import os
 import socket
@@ -54,6 +55,30 @@ class Stats:
     auth_failures: int = 0
 
 
+def is_loopback(host: str) -> bool:
+    """True when ``host`` names only this machine (127.0.0.0/8, ::1, localhost)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _raise_fd_limit(want: int) -> None:
+    """Lift the soft open-files limit towards ``want`` (within the hard limit): at the usual 1024, accept()
+    would fail with EMFILE before max_connections + max_pending sockets are open."""
+    try:
+        import resource
+
+        soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+        target = want if hard == resource.RLIM_INFINITY else min(want, hard)
+        if soft != resource.RLIM_INFINITY and soft < target:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+    except (ImportError, ValueError, OSError) as exc:
+        log.warning("cannot raise the open-files limit to %d: %s", want, exc)
+
+
 def _ack(first: int, pid: int) -> bytes:
     return struct.pack("!BBH", first, 2, pid)
 
@@ -77,10 +102,11 @@ class Connection(asyncio.Protocol):
         self.closing = False
         self.busy = False  # CONNECT being authenticated: do not parse further packets yet
         self.writable = True
-        self.refuse = False
         self._out: list[bytes] = []
         self._flush_scheduled = False
         self._timer: asyncio.TimerHandle | None = None
+        self._stall: asyncio.TimerHandle | None = None
+        self._resumed_at = 0.0
 
     # -- asyncio.Protocol ------------------------------------------------------------------------
 
@@ -97,15 +123,18 @@ class Connection(asyncio.Protocol):
             except OSError:
                 pass
         b = self.broker
-        n = len(b.connections)
         b.connections.add(self)
-        if n >= b.config.max_connections + 64:
+        # Connections that have not sent CONNECT are bounded on their own: the oldest goes first, so idle
+        # sockets can never use up the slots of clients that authenticate (max_connections).
+        b.pending[self] = None
+        if len(b.pending) > b.config.max_pending:
+            oldest = next(iter(b.pending))
+            b.pending.pop(oldest)
             b.stats.connections_refused += 1
-            log.warning("%s: refused, %d connections open (limit %d)", self.peer, n, b.config.max_connections)
-            transport.abort()
-            return
-        if n >= b.config.max_connections:
-            self.refuse = True  # answered with CONNACK 0x03 when its CONNECT arrives
+            log.info("%s: %d connections without CONNECT, closing the oldest", oldest.peer, b.config.max_pending)
+            oldest.closing = True
+            if oldest.transport is not None:
+                oldest.transport.abort()
         self.last_rx = self.loop.time()
         self._timer = self.loop.call_later(b.config.connect_timeout, self._connect_timeout)
 
@@ -121,24 +150,50 @@ class Connection(asyncio.Protocol):
 
     def pause_writing(self) -> None:
         # Backpressure: a client that does not read gets nothing more read from it either, so its
-        # acknowledgements (PUBACK, PUBREC, ...) cannot pile up in our write buffer.
+        # acknowledgements (PUBACK, PUBREC, ...) cannot pile up in our write buffer. The stall timer
+        # bounds how long: a client that cannot take its messages is gone (will published).
         self.writable = False
         if self.transport is not None and not self.busy:
             self.transport.pause_reading()
+        if self._stall is None and not self.closing:
+            self._stall = self.loop.call_later(self._stall_timeout(), self._write_stalled)
 
     def resume_writing(self) -> None:
         self.writable = True
-        self.last_rx = self.loop.time()  # we were not reading: silence was ours, not the client's
+        self._resumed_at = self.loop.time()
+        if self._stall is not None:
+            self._stall.cancel()
+            self._stall = None
         if self.transport is not None and not self.busy and not self.closing:
             self.transport.resume_reading()
         self.pump()
 
+    def _stall_timeout(self) -> float:
+        t = self.broker.config.write_stall_timeout
+        if t is not None:
+            return t
+        return self.keep_alive if self.keep_alive else 30.0  # keep_alive is already 1.5 x the client's
+
+    def _write_stalled(self) -> None:
+        self._stall = None
+        if self.closing or self.writable:
+            return
+        log.info("%s (%s): write stall: nothing drained for %.1f s, closing", self.client_id or "-", self.peer,
+                 self._stall_timeout())
+        self.close("write stall")  # will published
+        if self.transport is not None:
+            self.transport.abort()
+
     def connection_lost(self, exc: Exception | None) -> None:
         b = self.broker
         b.connections.discard(self)
-        if self._timer:
-            self._timer.cancel()
-            self._timer = None
+        b.pending.pop(self, None)
+        if self.connected:
+            b.n_connected -= 1
+        for t in (self._timer, self._stall):
+            if t is not None:
+                t.cancel()
+        self._timer = self._stall = None
         self.closing = True
         if self.will is not None:
             will, self.will = self.will, None
@@ -345,7 +400,7 @@ class Connection(asyncio.Protocol):
         if c.protocol_level != codec.PROTOCOL_LEVEL:
             self._refuse(ConnackCode.BAD_PROTOCOL_VERSION, f"protocol level {c.protocol_level}, only 4 is spoken")
             return
-        if self.refuse:
+        if b.n_connected >= b.config.max_connections:
             b.stats.connections_refused += 1
             self._refuse(ConnackCode.SERVER_UNAVAILABLE, f"connection limit {b.config.max_connections} reached")
             return
@@ -428,6 +483,8 @@ class Connection(asyncio.Protocol):
         if c.will_topic is not None:
             self.will = Message(c.will_topic, c.will_payload, c.will_qos, c.will_retain)
         self.connected = True
+        b.pending.pop(self, None)
+        b.n_connected += 1
         b.stats.connects_total += 1
         if self._timer:
             self._timer.cancel()
@@ -466,9 +523,13 @@ class Connection(asyncio.Protocol):
         self._timer = None
         if self.closing:
             return
-        if not self.writable:  # reading is paused by our own backpressure; resume_writing resets last_rx
-            self.last_rx = self.loop.time()
-        idle = self.loop.time() - self.last_rx
+        now = self.loop.time()
+        if not self.writable or now - self._resumed_at < 0.5:
+            # Reading is (or was just) paused by our own backpressure, so what the client sent may still
+            # wait in the kernel: the write-stall timer bounds this case; look again shortly.
+            self._timer = self.loop.call_later(0.5, self._keepalive_check)
+            return
+        idle = now - self.last_rx
         if idle >= self.keep_alive:
             log.info("%s: keep-alive expired (%.1f s idle), closing", self.client_id, idle)
             self.close("keep-alive expired")  # will published
@@ -520,6 +581,8 @@ class Broker:
         self.subs = SubscriptionIndex()
         self.retained = RetainedStore(self.config.max_retained)
         self.connections: set[Connection] = set()
+        self.pending: dict[Connection, None] = {}  # not yet CONNECTed, oldest first
+        self.n_connected = 0
         self.stats = Stats()
         self.authenticator: Authenticator | None = None
         if self.config.users_file is not None or not self.config.anonymous_allowed:
@@ -538,6 +601,7 @@ class Broker:
         """Open the listeners (plain, TLS) and start the $SYS publisher."""
         self.loop = asyncio.get_running_loop()
         cfg = self.config
+        _raise_fd_limit(cfg.max_connections + cfg.max_pending + 256)
         factory: Callable[[], Connection] = lambda: Connection(self)  # noqa: E731
         if cfg.plain:
             srv = await self.loop.create_server(factory, cfg.host, cfg.port, reuse_address=True, backlog=512)
@@ -559,6 +623,12 @@ class Broker:
             self.addresses["mqtts"] = srv.sockets[0].getsockname()[:2]
         for kind, (host, port) in self.addresses.items():
             log.info("listening on %s://%s:%d", kind, host, port)
+        if not is_loopback(cfg.host) and cfg.users_file is None and cfg.anonymous_allowed:
+            log.warning(
+                "listening on %s with anonymous access and no users file: anyone on the network can drive "
+                "the robots; set [auth] users_file (ferhal-broker passwd FILE USER) and [tls] (README, broker)",
+                cfg.host,
+            )
         if cfg.sys_interval > 0:
             self._sys_task = self.loop.create_task(self._sys_loop())
 
