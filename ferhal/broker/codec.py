@@ -15,6 +15,8 @@ from ferhal.protocol.errors import ProtocolError
 MAX_REMAINING_LENGTH = 268_435_455  # 4 bytes of 7 bits (spec 2.2.3)
 PROTOCOL_NAME = "MQTT"
 PROTOCOL_LEVEL = 4
+# Protocol name -> the level it is spoken at: MQTT 3.1.1, and MQTT 3.1 ("MQIsdp", level 3).
+PROTOCOLS = {"MQTT": 4, "MQIsdp": 3}
 
 
 class MalformedPacket(ProtocolError):
@@ -409,14 +411,14 @@ def _decode_connect(r: _Reader) -> Connect:
     name = r.string("protocol name")
     level = r.u8("protocol level")
     flags = r.u8("connect flags")
-    if name != PROTOCOL_NAME:
-        raise MalformedPacket(f"CONNECT protocol name: {name[:16]!r} is not 'MQTT' (spec MQTT-3.1.2-1)")
+    if name not in PROTOCOLS:
+        raise MalformedPacket(f"CONNECT protocol name: {name[:16]!r} is not 'MQTT' or 'MQIsdp' (spec MQTT-3.1.2-1)")
     c = Connect(protocol_name=name, protocol_level=level)
-    if level != PROTOCOL_LEVEL:
+    if level != PROTOCOLS[name]:
         # The caller answers CONNACK 0x01; the rest of the packet may follow another spec.
         r.rest()
         return c
-    if flags & 1:
+    if flags & 1 and level == PROTOCOL_LEVEL:  # MQTT 3.1 leaves bit 0 unused without a MUST
         raise MalformedPacket("CONNECT flags: reserved bit 0 is set (spec MQTT-3.1.2-3)")
     c.clean_session = bool(flags & 2)
     will = bool(flags & 4)

@@ -107,6 +107,7 @@ class Connection(asyncio.Protocol):
         self._timer: asyncio.TimerHandle | None = None
         self._stall: asyncio.TimerHandle | None = None
         self._resumed_at = 0.0
+        self.protocol_level = codec.PROTOCOL_LEVEL
 
     # -- asyncio.Protocol ------------------------------------------------------------------------
 
@@ -397,15 +398,17 @@ class Connection(asyncio.Protocol):
 
     def _on_connect(self, c: codec.Connect) -> None:
         b = self.broker
-        if c.protocol_level != codec.PROTOCOL_LEVEL:
-            self._refuse(ConnackCode.BAD_PROTOCOL_VERSION, f"protocol level {c.protocol_level}, only 4 is spoken")
+        if codec.PROTOCOLS.get(c.protocol_name) != c.protocol_level:
+            self._refuse(ConnackCode.BAD_PROTOCOL_VERSION,
+                         f"{c.protocol_name} level {c.protocol_level}: only MQTT 4 (3.1.1) and MQIsdp 3 (3.1) are spoken")
             return
+        self.protocol_level = c.protocol_level
         if b.n_connected >= b.config.max_connections:
             b.stats.connections_refused += 1
             self._refuse(ConnackCode.SERVER_UNAVAILABLE, f"connection limit {b.config.max_connections} reached")
             return
         if not c.client_id:
-            if not c.clean_session:
+            if not c.clean_session or c.protocol_level == 3:  # MQTT 3.1: an id of 1-23 characters, always
                 self._refuse(ConnackCode.IDENTIFIER_REJECTED, "empty client id with clean session 0")
                 return
             c.client_id = "ferhal-" + os.urandom(8).hex()
@@ -492,7 +495,9 @@ class Connection(asyncio.Protocol):
         if c.keep_alive:
             self.keep_alive = c.keep_alive * 1.5
             self._timer = self.loop.call_later(self.keep_alive, self._keepalive_check)
-        self.send(codec.encode(codec.Connack(return_code=0, session_present=session_present)))
+        # MQTT 3.1 has no session-present bit: its CONNACK's first byte is reserved
+        present_flag = session_present and self.protocol_level == codec.PROTOCOL_LEVEL
+        self.send(codec.encode(codec.Connack(return_code=0, session_present=present_flag)))
         log.debug(
             "%s connected from %s (clean=%s, keepalive=%s, present=%s)",
             cid,

@@ -166,7 +166,9 @@ def test_connect_flag_rules(flags: int, payload: bytes, rule: str) -> None:
 
 def test_connect_wrong_protocol_name_and_level() -> None:
     with pytest.raises(MalformedPacket, match="protocol name"):
-        decode_body(0x10, b"\x00\x06MQIsdp\x03\x02\x00\x3c\x00\x01c")
+        decode_body(0x10, b"\x00\x06MQIsdq\x03\x02\x00\x3c\x00\x01c")
+    old = decode_body(0x10, b"\x00\x06MQIsdp\x03\x02\x00\x3c\x00\x01c")  # MQTT 3.1
+    assert isinstance(old, codec.Connect) and old.protocol_level == 3 and old.client_id == "c" and old.clean_session
     c = decode_body(0x10, b"\x00\x04MQTT\x05\x02\x00\x3c\x00\x00\x00")
     assert isinstance(c, codec.Connect) and c.protocol_level == 5
 

@@ -135,7 +135,7 @@ def test_idle_sockets_do_not_lock_out_a_real_client(ferhal_factory) -> None:
     try:
         for _ in range(1100):
             idle.append(socket.create_connection(("127.0.0.1", b.port), timeout=10))
-        for attempt in range(3):
+        for _attempt in range(3):
             start = time.monotonic()
             r = Raw(b.port)
             r.sock.settimeout(1.0)
