@@ -400,7 +400,7 @@ class Connection(asyncio.Protocol):
         b = self.broker
         if codec.PROTOCOLS.get(c.protocol_name) != c.protocol_level:
             self._refuse(ConnackCode.BAD_PROTOCOL_VERSION,
-                         f"{c.protocol_name} level {c.protocol_level}: only MQTT 4 (3.1.1) and MQIsdp 3 (3.1) are spoken")
+                         f"{c.protocol_name} level {c.protocol_level}: only MQTT 4 (3.1.1) and MQIsdp 3 (3.1) spoken")
             return
         self.protocol_level = c.protocol_level
         if b.n_connected >= b.config.max_connections:
