@@ -9,6 +9,7 @@ import logging
 import signal
 import ssl
 import sys
+from pathlib import Path
 
 from ferhal.errors import ConfigError, FerhalError
 
@@ -24,6 +25,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--host", help="address to listen on (default 127.0.0.1; 0.0.0.0 for every interface)")
     p.add_argument("--port", type=int, help="plain MQTT port (default 1883; 0 picks a free one)")
     p.add_argument("--config", metavar="FILE", help="TOML config file (see README, broker)")
+    p.add_argument("--persistence", metavar="DIR",
+                   help="keep retained messages and persistent sessions in DIR, durable before each "
+                   "acknowledgement (persistence mode sync; default: in memory only)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (debug)")
     p.add_argument("-q", "--quiet", action="count", default=0, help="less logging")
     return p
@@ -90,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
             cfg.host = args.host
         if args.port is not None:
             cfg.port = args.port
+        if args.persistence is not None:
+            cfg.persistence_path = Path(args.persistence).resolve()
+            cfg.persistence_mode = "sync"
         broker = Broker(cfg.validate())
     except ConfigError as exc:
         print(f"ferhal-broker: {exc}", file=sys.stderr)

@@ -39,6 +39,11 @@ class BrokerConfig:
     max_subscriptions: int = 10_000  # topic filters per client; beyond it SUBACK 0x80
     # $SYS
     sys_interval: float = 10.0
+    # persistence (README, broker): off without a path; with one, "sync" unless mode says otherwise
+    persistence_path: Path | None = None
+    persistence_mode: str | None = None  # "off" | "interval" | "sync"
+    persistence_interval: float = 1.0
+    persistence_max_bytes: int = 1 << 30
     # auth
     users_file: Path | None = None
     allow_anonymous: bool | None = None  # None: true without a users file, false with one
@@ -57,6 +62,13 @@ class BrokerConfig:
         if self.allow_anonymous is not None:
             return self.allow_anonymous
         return self.users_file is None
+
+    @property
+    def persistence(self) -> str:
+        """The effective persistence mode: "off", "interval" or "sync"."""
+        if self.persistence_path is None:
+            return "off"
+        return self.persistence_mode or "sync"
 
     @property
     def tls_enabled(self) -> bool:
@@ -101,6 +113,14 @@ class BrokerConfig:
             raise ConfigError(f"limits.connect_timeout: {self.connect_timeout} must be > 0")
         if self.sys_interval < 0:
             raise ConfigError(f"sys.interval: {self.sys_interval} must be >= 0 (0 disables $SYS)")
+        if self.persistence_mode not in (None, "off", "interval", "sync"):
+            raise ConfigError(f"persistence.mode: {self.persistence_mode!r} is not one of off, interval, sync")
+        if self.persistence_mode in ("interval", "sync") and self.persistence_path is None:
+            raise ConfigError(f"persistence.mode = {self.persistence_mode!r} needs persistence.path (a folder)")
+        if not self.persistence_interval > 0:
+            raise ConfigError(f"persistence.interval_s: {self.persistence_interval} must be > 0")
+        if self.persistence_max_bytes < 65536:
+            raise ConfigError(f"persistence.max_bytes: {self.persistence_max_bytes} must be at least 65536")
         if (self.tls_certfile is None) != (self.tls_keyfile is None):
             raise ConfigError("tls: certfile and keyfile must be given together")
         if not self.plain and not self.tls_enabled:
@@ -124,10 +144,16 @@ _SCHEMA: dict[str, dict[str, tuple[str, type | tuple[type, ...]]]] = {
         "max_subscriptions": ("max_subscriptions", int),
     },
     "sys": {"interval": ("sys_interval", (int, float))},
+    "persistence": {
+        "path": ("persistence_path", str),
+        "mode": ("persistence_mode", str),
+        "interval_s": ("persistence_interval", (int, float)),
+        "max_bytes": ("persistence_max_bytes", int),
+    },
     "auth": {"users_file": ("users_file", str), "allow_anonymous": ("allow_anonymous", bool)},
     "tls": {"port": ("tls_port", int), "certfile": ("tls_certfile", str), "keyfile": ("tls_keyfile", str)},
 }
-_PATHS = {"users_file", "tls_certfile", "tls_keyfile"}
+_PATHS = {"users_file", "tls_certfile", "tls_keyfile", "persistence_path"}
 
 
 def _rule(where: str, raw: Any) -> AclRule:

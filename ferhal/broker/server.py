@@ -18,6 +18,7 @@ from ferhal.broker import codec
 from ferhal.broker.auth import Acl, Authenticator, load_password_file
 from ferhal.broker.codec import ConnackCode, MalformedPacket, parse_fixed_header
 from ferhal.broker.config import BrokerConfig
+from ferhal.broker.persist import Store
 from ferhal.broker.sessions import Delivery, Inflight, Message, RetainedStore, Session, SubscriptionIndex
 from ferhal.broker.topics import filter_error
 
@@ -103,6 +104,7 @@ class Connection(asyncio.Protocol):
         self.busy = False  # CONNECT being authenticated: do not parse further packets yet
         self.writable = True
         self._out: list[bytes] = []
+        self._held: list[bytes] = []  # sync persistence: acks waiting for the store's commit
         self._flush_scheduled = False
         self._timer: asyncio.TimerHandle | None = None
         self._stall: asyncio.TimerHandle | None = None
@@ -254,16 +256,20 @@ class Connection(asyncio.Protocol):
         s = self.session
         if s is None:
             return
+        if s.stored and d.qos and not d.rid:
+            self.broker.track(s, d)
         if self.writable and not s.queue and (d.qos == 0 or len(s.inflight) < s.max_inflight):
             self._send_delivery(s, d)
         else:
-            self.broker.stats.messages_dropped += s.enqueue(d)
+            self.broker.enqueue(s, d)
 
     def _send_delivery(self, s: Session, d: Delivery) -> None:
         pid = None
         if d.qos:
             pid = s.next_packet_id()
             s.inflight[pid] = Inflight(d, "publish")
+            if d.rid:
+                self.broker.store.set_msg(d.rid, pid, "publish")  # type: ignore[union-attr]
         self.broker.stats.messages_sent += 1
         self.send(s.publish_packet(d, pid))
 
@@ -320,8 +326,23 @@ class Connection(asyncio.Protocol):
             self.close(str(exc))
         finally:
             del buf[:pos]
+        if self._held or (self.broker.sync and self.broker.store.urgent):  # type: ignore[union-attr]
+            self._commit_then_ack()
         if self.connected and not self.closing:
             self.pump()
+
+    def _commit_then_ack(self) -> None:
+        """Sync mode: make what this batch changed durable, then send its acknowledgements; when the
+        store cannot take it, the publisher is closed unacknowledged (it re-sends after reconnecting)."""
+        held, self._held = self._held, []
+        store = self.broker.store
+        if store is None or store.commit():
+            for a in held:
+                self.send(a)
+        elif held and not self.closing:
+            self.close("persistence store full: not acknowledged", will=False)
+            if self.transport is not None:
+                self.transport.abort()
 
     def _dispatch(self, p: codec.Packet) -> None:
         if not self.connected:
@@ -339,6 +360,8 @@ class Connection(asyncio.Protocol):
             for f in p.topics:
                 if s.subscriptions.pop(f, None) is not None:
                     self.broker.subs.remove(f, s.client_id)
+                    if s.stored:
+                        self.broker.store.del_sub(s.client_id, f)  # type: ignore[union-attr]
             self.send(_ack(0xB0, p.packet_id))
         elif isinstance(p, codec.Pingreq):
             self.send(_PINGRESP)
@@ -353,21 +376,31 @@ class Connection(asyncio.Protocol):
         """PUBACK, PUBREC, PUBCOMP (for our deliveries) and PUBREL (for the client's QoS 2 publish)."""
         s = self.session
         assert s is not None
+        store = self.broker.store
         if first == _PUBACK:
             e = s.inflight.get(pid)
             if e is not None and e.delivery.qos == 1:
                 del s.inflight[pid]
+                if e.delivery.rid:
+                    store.del_msg(e.delivery.rid)  # type: ignore[union-attr]
         elif first == _PUBREC:
             e = s.inflight.get(pid)
             if e is not None and e.delivery.qos == 2:
                 e.state = "pubrel"
+                if e.delivery.rid:
+                    store.set_msg(e.delivery.rid, pid, "pubrel")  # type: ignore[union-attr]
             self.send(_ack(_PUBREL, pid))
         elif first == _PUBCOMP:
             e = s.inflight.get(pid)
             if e is not None and e.delivery.qos == 2:
                 del s.inflight[pid]
+                if e.delivery.rid:
+                    store.del_msg(e.delivery.rid)  # type: ignore[union-attr]
         else:
-            s.incoming_qos2.discard(pid)
+            if pid in s.incoming_qos2:
+                s.incoming_qos2.discard(pid)
+                if s.stored:
+                    store.del_incoming(s.client_id, pid)  # type: ignore[union-attr]
             self.send(_ack(_PUBCOMP, pid))
 
     def _on_publish(self, first: int, body: bytes) -> None:
@@ -378,21 +411,32 @@ class Connection(asyncio.Protocol):
         s = self.session
         assert s is not None
         qos = p.qos
+        # In sync mode acknowledgements wait in _held until the store has committed (end of _process).
+        ack = self._held.append if b.sync else self.send
         if qos == 2:
             pid = p.packet_id
             assert pid is not None
-            self.send(_ack(_PUBREC, pid))
             if pid in s.incoming_qos2:
+                ack(_ack(_PUBREC, pid))
                 return  # a duplicate: already routed once (delivery method B, spec 4.3.3)
             s.incoming_qos2.add(pid)
-        elif qos == 1:
+            if s.stored:
+                b.store.add_incoming(s.client_id, pid)  # type: ignore[union-attr]
+            self._route(s, p)
+            ack(_ack(_PUBREC, pid))
+            return
+        self._route(s, p)
+        if qos == 1:
             assert p.packet_id is not None
-            self.send(_ack(_PUBACK, p.packet_id))
+            ack(_ack(_PUBACK, p.packet_id))
+
+    def _route(self, s: Session, p: codec.Publish) -> None:
+        b = self.broker
         if not b.may_publish(self.username, s.client_id, p.topic):
             b.stats.publish_denied += 1
             log.debug("%s: publish to %s denied", s.client_id, p.topic)
             return
-        b.publish(Message(p.topic, p.payload, qos, p.retain))
+        b.publish(Message(p.topic, p.payload, p.qos, p.retain))
 
     # -- CONNECT ---------------------------------------------------------------------------------
 
@@ -475,6 +519,9 @@ class Connection(asyncio.Protocol):
                 b.discard_session(old)
             session = Session(cid, c.clean_session, b.config.max_queued_messages, b.config.max_inflight)
             b.sessions[cid] = session
+            if b.store is not None and not c.clean_session:
+                session.stored = True
+                b.store.put_session(cid)
         else:
             session = old
             session_present = True
@@ -568,6 +615,8 @@ class Connection(asyncio.Protocol):
                 continue
             s.subscriptions[f] = q
             b.subs.add(f, s.client_id, q)
+            if s.stored:
+                b.store.put_sub(s.client_id, f, q)  # type: ignore[union-attr]
             codes.append(q)
             granted.append((f, q))
         self.send(codec.encode(codec.Suback(p.packet_id, codes)))
@@ -594,6 +643,16 @@ class Broker:
             users = load_password_file(self.config.users_file) if self.config.users_file else {}
             self.authenticator = Authenticator(users, self.config.anonymous_allowed)
         self.acl = Acl.from_config(self.config)
+        self.store: Store | None = None
+        self.sync = False
+        self._commit_task: asyncio.Task[None] | None = None
+        self._commit_soon = False
+        if self.config.persistence != "off":
+            assert self.config.persistence_path is not None
+            self.store = Store(self.config.persistence_path, self.config.persistence,
+                               self.config.persistence_max_bytes)
+            self.sync = self.config.persistence == "sync"
+            self._load()
         self.servers: list[asyncio.Server] = []
         self.addresses: dict[str, tuple[str, int]] = {}
         self.started = time.monotonic()
@@ -636,11 +695,14 @@ class Broker:
             )
         if cfg.sys_interval > 0:
             self._sys_task = self.loop.create_task(self._sys_loop())
+        if self.store is not None:
+            self._commit_task = self.loop.create_task(self._commit_loop())
 
     async def stop(self) -> None:
         """Close listeners and every connection."""
-        if self._sys_task:
-            self._sys_task.cancel()
+        for task in (self._sys_task, self._commit_task):
+            if task:
+                task.cancel()
         for srv in self.servers:
             srv.close()
         for conn in list(self.connections):
@@ -649,6 +711,70 @@ class Broker:
                 conn.transport.abort()
         for srv in self.servers:
             await srv.wait_closed()
+        if self.store is not None:
+            self.store.close()
+            self.store = None
+
+    # -- persistence -----------------------------------------------------------------------------
+
+    def _load(self) -> None:
+        """Rebuild retained messages and persistent sessions from the store."""
+        assert self.store is not None
+        retained, stored = self.store.load()
+        for topic, payload, qos in retained:
+            self.retained.put(Message(topic, payload, qos, True))
+        queued = 0
+        for st in stored:
+            s = Session(st.client_id, False, self.config.max_queued_messages, self.config.max_inflight, stored=True)
+            s.subscriptions = dict(st.subscriptions)
+            for f, q in st.subscriptions.items():
+                self.subs.add(f, st.client_id, q)
+            s.incoming_qos2 = set(st.incoming_qos2)
+            for sm in st.messages:
+                d = Delivery(Message(sm.topic, sm.payload, sm.qos, sm.retain), sm.qos, sm.retain, sm.id)
+                if sm.state == "queued" or sm.pid is None or sm.pid in s.inflight:
+                    s.queue.append(d)
+                    queued += 1
+                else:
+                    s.inflight[sm.pid] = Inflight(d, sm.state)
+                    queued += 1
+            self.sessions[st.client_id] = s
+        log.info("persistence (%s) %s: %d retained message(s), %d session(s), %d QoS 1/2 message(s)",
+                 self.config.persistence, self.store.path, len(retained), len(stored), queued)
+
+    def track(self, s: Session, d: Delivery) -> None:
+        """Record a QoS 1/2 delivery owed to a stored session."""
+        m = d.message
+        d.rid = self.store.new_msg(s.client_id, m.topic, m.payload, d.qos, d.retain)  # type: ignore[union-attr]
+        self._urgent()
+
+    def enqueue(self, s: Session, d: Delivery) -> None:
+        """Queue a delivery (bounded); a stored one that was not kept is forgotten by the store too."""
+        self.stats.messages_dropped += s.enqueue(d)
+        if d.rid and (not s.queue or s.queue[-1] is not d):
+            self.store.del_msg(d.rid)  # type: ignore[union-attr]
+            d.rid = 0
+
+    def _urgent(self) -> None:
+        """Sync mode: commit what changed at the end of this loop iteration (if no ack path did it first)."""
+        if self.sync and not self._commit_soon:
+            self._commit_soon = True
+            self.loop.call_soon(self._commit_now)
+
+    def _commit_now(self) -> None:
+        self._commit_soon = False
+        if self.store is not None and self.store.urgent:
+            self.store.commit()
+
+    async def _commit_loop(self) -> None:
+        assert self.store is not None
+        while True:
+            await asyncio.sleep(self.config.persistence_interval)
+            try:
+                if self.store is not None:
+                    self.store.commit()
+            except Exception:  # never let the store take the broker down
+                log.exception("persistence commit failed")
 
     # -- routing ---------------------------------------------------------------------------------
 
@@ -667,11 +793,16 @@ class Broker:
         if m.retain:
             if not self.retained.put(m):
                 log.warning("retained store full (%d): %s not kept", self.config.max_retained, m.topic)
+            elif self.store is not None and not m.topic.startswith("$"):
+                if m.payload:
+                    self.store.put_retained(m.topic, m.payload, m.qos)
+                else:
+                    self.store.del_retained(m.topic)
+                self._urgent()
         targets = self.subs.match(m.topic)
         if not targets:
             return
         sessions = self.sessions
-        stats = self.stats
         mq = m.qos
         for cid, sq in targets.items():
             s = sessions.get(cid)
@@ -682,7 +813,9 @@ class Broker:
             if conn is not None and conn.connected and not conn.closing:
                 conn.deliver(d)
             elif d.qos:  # offline persistent sessions keep QoS 1/2 only (spec 3.1.2.4)
-                stats.messages_dropped += s.enqueue(d)
+                if s.stored:
+                    self.track(s, d)
+                self.enqueue(s, d)
 
     def publish_will(self, will: Message, username: str | None, client_id: str) -> None:
         """Publish a will message if the ACL lets its owner publish there."""
@@ -712,6 +845,9 @@ class Broker:
         s.subscriptions.clear()
         if self.sessions.get(s.client_id) is s:
             del self.sessions[s.client_id]
+        if s.stored and self.store is not None:
+            s.stored = False
+            self.store.del_session(s.client_id)
 
     # -- $SYS ------------------------------------------------------------------------------------
 

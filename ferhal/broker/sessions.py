@@ -56,6 +56,7 @@ class Delivery:
     message: Message
     qos: int
     retain: bool = False
+    rid: int = 0  # its row in the persistence store (0: not stored)
 
 
 @dataclass(slots=True)
@@ -79,6 +80,7 @@ class Session:
     inflight: OrderedDict[int, Inflight] = field(default_factory=OrderedDict)
     incoming_qos2: set[int] = field(default_factory=set)  # packet ids received, PUBREL not yet seen
     connection: Any = None
+    stored: bool = False  # kept in the persistence store (a persistent session with persistence on)
     dropped: int = 0
     _qos0_queued: int = 0
     _next_id: Any = field(default_factory=lambda: itertools.cycle(range(1, 65536)))
