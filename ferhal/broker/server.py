@@ -30,6 +30,7 @@ _PUBREC = 0x50
 _PUBREL = 0x62
 _PUBCOMP = 0x70
 _PINGRESP = b"\xd0\x00"
+ROUTE_SLICE = 2000  # packets + deliveries per turn of one connection's input before others are served
 _ACK_TYPES = frozenset((_PUBACK, _PUBREC, _PUBREL, _PUBCOMP))
 _ACK_FIRST = {codec.Puback: _PUBACK, codec.Pubrec: _PUBREC, codec.Pubrel: _PUBREL, codec.Pubcomp: _PUBCOMP}
 
@@ -104,6 +105,8 @@ class Connection(asyncio.Protocol):
         self.busy = False  # CONNECT being authenticated: do not parse further packets yet
         self.writable = True
         self._out: list[bytes] = []
+        self._work = 0  # packets + deliveries handled in this slice of the input buffer
+        self._slice_pending = False
         self._held: list[bytes] = []  # sync persistence: acks waiting for the store's commit
         self._flush_scheduled = False
         self._timer: asyncio.TimerHandle | None = None
@@ -292,8 +295,13 @@ class Connection(asyncio.Protocol):
         buf = self.buf
         pos = 0
         limit = self.broker.config.max_packet_size
+        self._work = 0
+        sliced = False
         try:
             while not self.closing and not self.busy:
+                if self._work >= ROUTE_SLICE:
+                    sliced = True  # the rest after other clients had their turn (see _next_slice)
+                    break
                 if not self.connected and pos < len(buf) and buf[pos] != 0x10:
                     # Refuse at the first byte: no need to wait for the body of what cannot be CONNECT.
                     raise MalformedPacket(f"first packet: header byte {buf[pos]:#04x}, must be CONNECT (0x10)")
@@ -313,9 +321,11 @@ class Connection(asyncio.Protocol):
                     if not pid:
                         raise MalformedPacket("ack packet identifier: 0 is not allowed (spec 2.3.1)")
                     self._on_ack(first, pid)
+                    self._work += 1
                     continue
                 body = bytes(buf[pos + hlen : end])
                 pos = end
+                self._work += 1
                 if first & 0xF0 == 0x30 and self.connected:
                     self._on_publish(first, body)
                 else:
@@ -330,6 +340,21 @@ class Connection(asyncio.Protocol):
             self._commit_then_ack()
         if self.connected and not self.closing:
             self.pump()
+        if sliced and not self.closing and not self._slice_pending:
+            self._slice_pending = True
+            if self.transport is not None:
+                self.transport.pause_reading()  # the buffer holds enough work: read no more meanwhile
+            self.loop.call_soon(self._next_slice)
+
+    def _next_slice(self) -> None:
+        """Go on with a buffer left unfinished, once the loop has served other connections' I/O."""
+        self._slice_pending = False
+        if self.closing or self.transport is None:
+            return
+        if self.writable and not self.busy:
+            self.transport.resume_reading()
+        if not self.busy:
+            self._process()
 
     def _commit_then_ack(self) -> None:
         """Sync mode: make what this batch changed durable, then send its acknowledgements; when the
@@ -436,7 +461,7 @@ class Connection(asyncio.Protocol):
             b.stats.publish_denied += 1
             log.debug("%s: publish to %s denied", s.client_id, p.topic)
             return
-        b.publish(Message(p.topic, p.payload, p.qos, p.retain))
+        self._work += b.publish(Message(p.topic, p.payload, p.qos, p.retain))
 
     # -- CONNECT ---------------------------------------------------------------------------------
 
@@ -788,8 +813,9 @@ class Broker:
         """The ACL (if any) decides."""
         return self.acl is None or self.acl.can_subscribe(username, client_id, topic_filter)
 
-    def publish(self, m: Message) -> None:
-        """Store if retained, then deliver to every matching session once, at min(message, granted) QoS."""
+    def publish(self, m: Message) -> int:
+        """Store if retained, then deliver to every matching session once, at min(message, granted) QoS;
+        returns the number of sessions it went to (the routing work done)."""
         if m.retain:
             if not self.retained.put(m):
                 log.warning("retained store full (%d): %s not kept", self.config.max_retained, m.topic)
@@ -801,7 +827,7 @@ class Broker:
                 self._urgent()
         targets = self.subs.match(m.topic)
         if not targets:
-            return
+            return 0
         sessions = self.sessions
         mq = m.qos
         for cid, sq in targets.items():
@@ -816,6 +842,7 @@ class Broker:
                 if s.stored:
                     self.track(s, d)
                 self.enqueue(s, d)
+        return len(targets)
 
     def publish_will(self, will: Message, username: str | None, client_id: str) -> None:
         """Publish a will message if the ACL lets its owner publish there."""

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ferhal.broker.codec import encode_publish, encode_remaining_length, encode_string
+from ferhal.broker.subtree import SubscriptionTree
 from ferhal.broker.topics import has_wildcard, matches
 
 
@@ -131,52 +132,37 @@ class Session:
 
 
 class SubscriptionIndex:
-    """Filters -> {client id: granted QoS}; exact filters by dict lookup, wildcard filters by scan."""
+    """Filters -> {client id: granted QoS}: a subscription tree, with a cache of recent topics' results."""
 
     def __init__(self) -> None:
-        self._exact: dict[str, dict[str, int]] = {}
-        self._wild: dict[str, dict[str, int]] = {}
+        self._tree = SubscriptionTree()
         self._cache: dict[str, dict[str, int]] = {}
 
     def add(self, topic_filter: str, client_id: str, qos: int) -> None:
         """Add or replace one client's subscription."""
-        table = self._wild if has_wildcard(topic_filter) else self._exact
-        table.setdefault(topic_filter, {})[client_id] = qos
+        self._tree.add(topic_filter, client_id, qos)
         self._cache.clear()
 
     def remove(self, topic_filter: str, client_id: str) -> bool:
         """Remove a subscription; True when it existed."""
-        table = self._wild if has_wildcard(topic_filter) else self._exact
-        subs = table.get(topic_filter)
-        if not subs or client_id not in subs:
-            return False
-        del subs[client_id]
-        if not subs:
-            del table[topic_filter]
-        self._cache.clear()
-        return True
+        if self._tree.remove(topic_filter, client_id):
+            self._cache.clear()
+            return True
+        return False
 
     def match(self, topic: str) -> dict[str, int]:
         """Client id -> maximum granted QoS over all of its matching filters (one delivery per client)."""
         hit = self._cache.get(topic)
         if hit is not None:
             return hit
-        out: dict[str, int] = {}
-        exact = self._exact.get(topic)
-        if exact:
-            out.update(exact)
-        for f, subs in self._wild.items():
-            if matches(f, topic):
-                for cid, q in subs.items():
-                    if out.get(cid, -1) < q:
-                        out[cid] = q
+        out = self._tree.match(topic)
         if len(self._cache) > 10_000:
             self._cache.clear()
         self._cache[topic] = out
         return out
 
     def __len__(self) -> int:
-        return sum(len(s) for s in self._exact.values()) + sum(len(s) for s in self._wild.values())
+        return len(self._tree)
 
 
 class RetainedStore:
