@@ -1,12 +1,20 @@
-"""Benchmark ferhal-broker against mosquitto and wrapyfi 0.5.0's ZeroMQ pub/sub in the same run.
+"""Benchmark ferhal-broker against mosquitto 2.0.11 (set_tcp_nodelay true) in the same run.
 
-Run: python bench/broker.py [--messages N] [--publishers P] [--seconds S] [--rounds R] [--quick] [--no-wrapyfi]
-(wrapyfi and pyzmq from the `bench` extra). Both brokers and wrapyfi's XPUB/XSUB proxy are started here on free
-loopback ports. Throughput: 64-byte payloads, QoS 0 and 1 (wrapyfi: QoS 0 only), fan-out 1 and 10, every
-publisher and subscriber in its own process so the load generator is not one Python thread. Latency: protocol v1
-expression messages at 200 Hz (send stamp in the message, receive time minus stamp) through bare paho and through
-ferhal.bus, while 30 fps of 320x240 JPEG frame messages flow through the same broker; wrapyfi carries the same
-content as its JSON NativeObject (bench/wrapyfi_peer.py); a bare TCP socket between the same processes is the floor.
+Run: python bench/broker.py [--messages N] [--seconds S] [--rounds R] [--quick] [--no-wrapyfi]
+Every broker is started here on a free loopback port: ferhal-broker without persistence, with
+persistence `interval` and `sync`; mosquitto without and with `persistence true`.
+
+Throughput load generators: raw-socket MQTT clients (this file's raw_publisher / raw_subscriber), each
+its own process: pre-encoded PUBLISH packets in 256 KiB writes, subscribers counting bytes and answering
+QoS 1 in bulk; each reports its CPU share, printed as "busiest load generator", so a reader can check
+they were not the bottleneck. Cases: 1 -> 1 64 B QoS 0; fan-out 10; 2,000 wildcard filters with a topic
+not seen before in every message; QoS 1 to a persistent subscriber (the persistence cost) and the QoS 1
+PUBLISH -> PUBACK round trip at 200 Hz.
+
+Latency: protocol v1 expression messages at 200 Hz (send stamp in the message, receive time minus stamp)
+through bare paho (TCP_NODELAY) and ferhal.bus while 30 fps of 320x240 JPEG frame messages flow through
+the same broker; a bare TCP socket between the same processes is the floor. wrapyfi 0.5.0 (the `bench`
+extra) joins when installed.
 """
 
 from __future__ import annotations
@@ -30,10 +38,11 @@ from typing import Any
 import cv2
 import numpy as np
 import paho.mqtt.client as mqtt
-from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, decode, encode, now_us
 
 import ferhal
 from ferhal import Expression
+from ferhal.broker import codec
+from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, decode, encode, now_us
 
 PAYLOAD = 64
 # Same per-client limits on both brokers, large enough that nothing is dropped: the run measures flow.
@@ -61,11 +70,16 @@ def wait_port(port: int, proc: subprocess.Popen[bytes]) -> None:
 
 
 def start_broker(name: str, tmp: Path) -> tuple[subprocess.Popen[bytes], int]:
+    """``ferhal``, ``ferhal-interval``, ``ferhal-sync`` (persistence modes), ``mosquitto``, ``mosquitto-persist``."""
     port = free_port()
-    if name == "mosquitto":
+    tmp = tmp / name
+    tmp.mkdir()
+    if name.startswith("mosquitto"):
         conf = tmp / "mosquitto.conf"
+        persist = f"persistence true\npersistence_location {tmp}/\n" if name.endswith("persist") else ""
+        as_root = "user root\n" if os.geteuid() == 0 else ""
         conf.write_text(
-            f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+            f"{as_root}listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n{persist}"
             f"max_inflight_messages {INFLIGHT}\nmax_queued_messages {QUEUED}\n"
             "set_tcp_nodelay true\n"  # as ferhal-broker always does; mosquitto's default leaves Nagle on
         )
@@ -74,7 +88,9 @@ def start_broker(name: str, tmp: Path) -> tuple[subprocess.Popen[bytes], int]:
         script = Path(sys.executable).with_name("ferhal-broker")
         cmd = [str(script)] if script.exists() else [sys.executable, "-m", "ferhal.broker.cli"]
         conf = tmp / "ferhal.toml"
-        conf.write_text(f"[limits]\nmax_inflight = {INFLIGHT}\nmax_queued_messages = {QUEUED}\n")
+        mode = name.partition("-")[2]
+        persist = f'[persistence]\npath = "{tmp}/store"\nmode = "{mode}"\n' if mode else ""
+        conf.write_text(f"[limits]\nmax_inflight = {INFLIGHT}\nmax_queued_messages = {QUEUED}\n{persist}")
         cmd += ["--port", str(port), "-q", "--config", str(conf)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_port(port, proc)
@@ -101,97 +117,191 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-# --- throughput -----------------------------------------------------------------------------------
+# --- throughput: raw-socket load generators ------------------------------------------------------
+# Each publisher and subscriber is its own process speaking MQTT over a bare socket: the publisher sends
+# pre-encoded PUBLISH packets in 256 KiB writes, the subscriber counts bytes (every packet of a case has the
+# same length) and answers QoS 1 with PUBACKs built in bulk. Each reports its CPU share, so the run shows
+# the load generators were not the bottleneck (a generator near 100 % of a core would be).
+
+SUB_BUF = 4 * 1024 * 1024
 
 
-def subscriber(port: int, topic: str, qos: int, expected: int, ready, start, results) -> None:  # noqa: ANN001
+def _sock(port: int) -> socket.socket:
+    s = socket.create_connection(("127.0.0.1", port), timeout=30)
+    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SUB_BUF)
+    return s
+
+
+def _read_packet(s: socket.socket, dec: codec.StreamDecoder, pending: list) -> codec.Packet:  # noqa: ANN001
+    while not pending:
+        data = s.recv(65536)
+        if not data:
+            raise ConnectionError("closed by the broker")
+        pending += dec.feed(data)
+    return pending.pop(0)
+
+
+def _mqtt_connect(port: int, cid: str, clean: bool = True) -> tuple[socket.socket, codec.StreamDecoder, list]:
+    s = _sock(port)
+    s.sendall(codec.encode(codec.Connect(client_id=cid, clean_session=clean, keep_alive=0)))
+    dec, pending = codec.StreamDecoder(), []
+    ack = _read_packet(s, dec, pending)
+    assert isinstance(ack, codec.Connack) and ack.return_code == 0, ack
+    return s, dec, pending
+
+
+def _cpu_self() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def raw_subscriber(port: int, filters: list[str], qos: int, expected: int, length: int, cid: str, clean: bool,
+                   ready, start, results) -> None:  # noqa: ANN001
+    s, dec, pending = _mqtt_connect(port, cid, clean)
+    for i in range(0, len(filters), 500):
+        s.sendall(codec.encode(codec.Subscribe(1 + i, [(f, qos) for f in filters[i : i + 500]])))
+        assert isinstance(_read_packet(s, dec, pending), codec.Suback)
+    ready.wait()
+    start.wait()
+    cpu0, wall0 = _cpu_self(), time.monotonic()
     n = 0
     first = last = 0.0
-
-    def on_message(_c, _u, _m) -> None:  # noqa: ANN001
-        nonlocal n, first, last
+    rest = b""
+    s.settimeout(3.0)  # QoS 0 may be dropped: stop when nothing came for 3 s
+    pid_at = None
+    while n < expected:
+        try:
+            data = s.recv(1 << 20)
+        except TimeoutError:
+            break
+        if not data:
+            break
         now = time.monotonic()
-        if not n:
+        if not first:
             first = now
-        n += 1
         last = now
-
-    c = client(f"sub-{os.getpid()}")
-    c.on_message = on_message
-    c.connect("127.0.0.1", port, keepalive=60)
-    c.subscribe(topic, qos)
-    c.loop_start()
-    time.sleep(0.3)  # SUBACK settles (bench only: tests poll instead)
-    ready.wait()
-    start.wait()
-    deadline = time.monotonic() + 120
-    quiet = 0.0
-    prev = -1
-    while n < expected and time.monotonic() < deadline:
-        time.sleep(0.05)
-        if n == prev:
-            quiet += 0.05
-            if quiet > 3.0:  # QoS 0 may be dropped: stop when nothing came for 3 s
-                break
+        if qos:
+            buf = rest + data
+            k = len(buf) // length
+            if pid_at is None and k:
+                hlen = 2 if length - 2 < 128 else 3
+                pid_at = hlen + 2 + int.from_bytes(buf[hlen : hlen + 2], "big")
+            acks = b"".join(b"\x40\x02" + buf[j * length + pid_at : j * length + pid_at + 2] for j in range(k))
+            s.sendall(acks)
+            rest = buf[k * length :]
+            n += k
         else:
-            quiet = 0.0
-            prev = n
-    c.loop_stop()
-    c.disconnect()
-    results.put((n, first, last))
+            total = len(rest) + len(data)
+            n += total // length
+            rest = b"\0" * (total % length)
+    cpu = (_cpu_self() - cpu0) / max(time.monotonic() - wall0, 1e-9)
+    s.close()
+    results.put(("sub", n, first, last, cpu))
 
 
-def publisher(port: int, topic: str, qos: int, count: int, ready, start, results) -> None:  # noqa: ANN001
-    c = client(f"pub-{os.getpid()}")
-    c.connect("127.0.0.1", port, keepalive=60)
-    c.loop_start()
+def raw_publisher(port: int, topics: list[str], qos: int, count: int, ready, start, results) -> None:  # noqa: ANN001
+    s, dec, pending = _mqtt_connect(port, f"pub-{os.getpid()}")
     payload = b"x" * PAYLOAD
+    pkts = [codec.encode(codec.Publish(topics[i % len(topics)], payload, qos=qos, packet_id=(i % 65535) + 1 if qos
+                                       else None)) for i in range(count if (qos or len(topics) > 1) else 1)]
+    blob = b"".join(pkts) if len(pkts) > 1 else pkts[0] * count
     ready.wait()
     start.wait()
-    t0 = time.monotonic()
-    info = None
-    for _ in range(count):
-        info = c.publish(topic, payload, qos)
-    if info is not None:
-        info.wait_for_publish(120)
-    while c.want_write():
-        time.sleep(0.01)
-    results.put(("pub", time.monotonic() - t0))
-    time.sleep(0.5)
-    c.loop_stop()
-    c.disconnect()
+    cpu0, t0 = _cpu_self(), time.monotonic()
+    view = memoryview(blob)
+    s.setblocking(False)
+    acked = 0
+    sent = 0
+    while sent < len(blob) or (qos and acked < count):
+        r, w, _ = select.select([s], [s] if sent < len(blob) else [], [], 30)
+        if not r and not w:
+            break
+        if w:
+            sent += s.send(view[sent : sent + 262144])
+        if r:
+            data = s.recv(1 << 20)
+            if not data:
+                break
+            acked += len(data) // 4  # PUBACKs, 4 bytes each
+    wall = time.monotonic() - t0
+    results.put(("pub", wall, (_cpu_self() - cpu0) / max(wall, 1e-9)))
+    s.close()
 
 
-def throughput(port: int, qos: int, fanout: int, publishers: int, per_pub: int) -> tuple[float, float]:
-    """Return (delivered messages/s, fraction delivered)."""
+def packet_length(topic: str, qos: int) -> int:
+    return len(codec.encode(codec.Publish(topic, b"x" * PAYLOAD, qos=qos, packet_id=1 if qos else None)))
+
+
+def throughput(port: int, qos: int, fanout: int, publishers: int, per_pub: int, wildcard: int = 0,
+               clean: bool = True) -> tuple[float, float, float]:
+    """(delivered messages/s, fraction delivered, the busiest load generator's CPU share of one core).
+
+    Rate = messages delivered to all subscribers / (last arrival - the moment the publishers start).
+
+    ``wildcard`` N: the subscriber holds N filters ``bench/w/NNNN/+`` and every message goes to a topic
+    not seen before (``bench/w/NNNN/<serial>``), each matching exactly one filter."""
     ctx = mp.get_context("fork")
     ready = ctx.Barrier(fanout + publishers + 1)
     start = ctx.Barrier(fanout + publishers + 1)
     results = ctx.Queue()
-    topic = f"bench/{qos}/{fanout}/{time.monotonic_ns()}"
+    base = f"bench/{qos}/{fanout}/{time.monotonic_ns()}"
+    if wildcard:
+        filters = [f"bench/w/{i:04d}/+" for i in range(wildcard)]
+        topics_for = [[f"bench/w/{i % wildcard:04d}/{p}{i:07d}" for i in range(per_pub)] for p in range(publishers)]
+    else:
+        filters = [base]
+        topics_for = [[base]] * publishers
+    length = packet_length(topics_for[0][0], qos)
     expected = per_pub * publishers
-    procs = [
-        ctx.Process(target=subscriber, args=(port, topic, qos, expected, ready, start, results)) for _ in range(fanout)
-    ]
-    procs += [
-        ctx.Process(target=publisher, args=(port, topic, qos, per_pub, ready, start, results))
-        for _ in range(publishers)
-    ]
+    procs = [ctx.Process(target=raw_subscriber, args=(port, filters, qos, expected, length,
+                                                      f"sub-{i}-{time.monotonic_ns()}", clean, ready, start, results))
+             for i in range(fanout)]
+    procs += [ctx.Process(target=raw_publisher, args=(port, topics_for[p], qos, per_pub, ready, start, results))
+              for p in range(publishers)]
     for p in procs:
         p.start()
-    ready.wait()
-    start.wait()
-    subs = []
+    ready.wait(120)
+    start.wait(120)
+    t0 = time.monotonic()  # CLOCK_MONOTONIC is one clock for every process: the publishers start now
+    subs, cpus = [], []
     for _ in range(len(procs)):
-        r = results.get(timeout=200)
-        if r[0] != "pub":
+        r = results.get(timeout=300)
+        cpus.append(r[-1])
+        if r[0] == "sub":
             subs.append(r)
     for p in procs:
         p.join(30)
-    got = sum(n for n, _, _ in subs)
-    first = min(f for n, f, _ in subs if n)
-    last = max(la for n, _, la in subs if n)
-    return got / max(last - first, 1e-9), got / (expected * fanout)
+    got = sum(r[1] for r in subs)
+    last = max((r[3] for r in subs if r[1]), default=t0)
+    return got / max(last - t0, 1e-9), got / (expected * fanout), max(cpus)
+
+
+def ack_latency(port: int, seconds: float, persistent_sub: bool) -> list[float]:
+    """QoS 1 PUBLISH -> PUBACK round trip (µs) at 200 Hz, with a (persistent) subscriber taking the messages."""
+    topic = f"bench/ack/{time.monotonic_ns()}"
+    sub, sdec, spend = _mqtt_connect(port, f"acksub-{time.monotonic_ns()}", clean=not persistent_sub)
+    sub.sendall(codec.encode(codec.Subscribe(1, [(topic, 1)])))
+    assert isinstance(_read_packet(sub, sdec, spend), codec.Suback)
+    pub, pdec, ppend = _mqtt_connect(port, f"ackpub-{time.monotonic_ns()}")
+    out: list[float] = []
+    end = time.monotonic() + seconds
+    i = 0
+    while time.monotonic() < end:
+        i += 1
+        pid = (i % 65535) + 1
+        t0 = time.perf_counter_ns()
+        pub.sendall(codec.encode(codec.Publish(topic, b"x" * PAYLOAD, qos=1, packet_id=pid)))
+        while not isinstance(_read_packet(pub, pdec, ppend), codec.Puback):
+            pass
+        out.append((time.perf_counter_ns() - t0) / 1000)
+        m = _read_packet(sub, sdec, spend)
+        if isinstance(m, codec.Publish) and m.packet_id:
+            sub.sendall(codec.encode(codec.Puback(m.packet_id)))
+        time.sleep(1 / PING_HZ)
+    pub.close()
+    sub.close()
+    return out
 
 
 # --- latency under a frame stream -----------------------------------------------------------------
@@ -534,66 +644,65 @@ def pct(values: list[float], q: float) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--messages", type=int, default=20000, help="messages per publisher (QoS 0, fan-out 1)")
-    ap.add_argument("--publishers", type=int, default=2)
+    ap.add_argument("--messages", type=int, default=200000, help="QoS 0 messages, one publisher to one subscriber")
     ap.add_argument("--seconds", type=float, default=5.0, help="length of each latency run")
     ap.add_argument("--rounds", type=int, default=2, help="repeat each case, peers interleaved; report medians")
     ap.add_argument("--no-wrapyfi", action="store_true")
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     if args.quick:
-        args.messages, args.seconds, args.rounds = 3000, 2.0, 1
+        args.messages, args.seconds, args.rounds = 40000, 2.0, 1
     t_start = time.monotonic()
     have_wrapyfi = not args.no_wrapyfi and importlib.util.find_spec("wrapyfi") and importlib.util.find_spec("zmq")
     if not args.no_wrapyfi and not have_wrapyfi:
         print("wrapyfi or pyzmq not installed (pip install 'ferhal[bench]'): wrapyfi columns skipped", file=sys.stderr)
     jpeg = make_jpeg()
-    peers = ["ferhal", "mosquitto"] + (["wrapyfi"] if have_wrapyfi else [])
-    cases = [(q, f) for q in (0, 1) for f in (1, 10)]
+    n = args.messages
+    # (label, qos, fan-out, messages, wildcard filters, persistent subscriber, peers)
+    main_peers = ["ferhal", "mosquitto"]
+    persist_peers = ["ferhal", "ferhal-interval", "ferhal-sync", "mosquitto", "mosquitto-persist"]
+    cases = [
+        ("1 -> 1, 64 B QoS 0", 0, 1, n, 0, False, main_peers),
+        ("fan-out 10, 64 B QoS 0", 0, 10, n // 10, 0, False, main_peers),
+        ("2,000 wildcard filters, distinct topics, QoS 0", 0, 1, n // 2, 2000, False, main_peers),
+        ("1 -> 1 QoS 1, persistent subscriber", 1, 1, n // 10, 0, True, persist_peers),
+    ]
     lat_cases = [("ferhal", "paho"), ("mosquitto", "paho"), ("ferhal", "bus"), ("mosquitto", "bus"),
-                 ("ferhal", "tcp"), ("ferhal", "nagle")] + ([("wrapyfi", "wrapyfi")] if have_wrapyfi else [])
+                 ("ferhal", "tcp")] + ([("wrapyfi", "wrapyfi")] if have_wrapyfi else [])
     tput: dict[tuple[str, str], list[tuple[float, float, float]]] = {}
     lat: dict[tuple[str, str], list[dict[str, list[float]]]] = {}
+    acks: dict[str, list[list[float]]] = {}
     with tempfile.TemporaryDirectory() as td:
-        started = {name: start_broker(name, Path(td)) for name in ("ferhal", "mosquitto")}
+        started = {name: start_broker(name, Path(td)) for name in persist_peers}
         wrapyfi = Wrapyfi(Path(td)) if have_wrapyfi else None
         try:
             for rnd in range(args.rounds):
-                order = peers if rnd % 2 == 0 else peers[::-1]  # interleave against drift in machine load
-                for qos, fanout in cases:
-                    per_pub = args.messages if qos == 0 else args.messages // 4
-                    if fanout == 10:
-                        per_pub //= 5
-                    for name in order:
-                        if name == "wrapyfi":
-                            if qos or wrapyfi is None:
-                                continue  # ZeroMQ pub/sub has no acknowledged delivery: QoS 0 only
-                            rate, frac, us_per_msg = wrapyfi.throughput(fanout, args.publishers, per_pub)
-                        else:
-                            proc, port = started[name]
-                            cpu0 = cpu_seconds(proc.pid)
-                            rate, frac = throughput(port, qos, fanout, args.publishers, per_pub)
-                            delivered = frac * per_pub * args.publishers * fanout
-                            us_per_msg = (cpu_seconds(proc.pid) - cpu0) / max(delivered, 1) * 1e6
-                        tput.setdefault((name, f"qos{qos} fan-out {fanout}"), []).append((rate, frac, us_per_msg))
-                        print(
-                            f"round {rnd} {name:10s} QoS {qos} fan-out {fanout:2d}: {rate:9.0f} msg/s "
-                            f"delivered ({frac:.1%} of sent), broker CPU {us_per_msg:.1f} us/msg",
-                            flush=True,
-                        )
+                for label, qos, fanout, count, wild, persistent, peers in cases:
+                    for name in peers if rnd % 2 == 0 else peers[::-1]:  # interleaved against drift in load
+                        proc, port = started[name]
+                        cpu0 = cpu_seconds(proc.pid)
+                        rate, frac, gen_cpu = throughput(port, qos, fanout, 1, count, wild, clean=not persistent)
+                        us_per_msg = (cpu_seconds(proc.pid) - cpu0) / max(frac * count * fanout, 1) * 1e6
+                        tput.setdefault((name, label), []).append((rate, frac, us_per_msg, gen_cpu))
+                        print(f"round {rnd} {name:17s} {label}: {rate:9.0f} msg/s delivered ({frac:.1%}), broker CPU "
+                              f"{us_per_msg:.1f} us/msg, busiest load generator {gen_cpu:.0%} of a core", flush=True)
+                    if wrapyfi is not None and qos == 0 and not wild:
+                        rate, frac, us_per_msg = wrapyfi.throughput(fanout, 1, count)
+                        tput.setdefault(("wrapyfi", label), []).append((rate, frac, us_per_msg, float("nan")))
+                for name in persist_peers if rnd % 2 == 0 else persist_peers[::-1]:
+                    r = ack_latency(started[name][1], args.seconds, persistent_sub=True)
+                    acks.setdefault(name, []).append(r)
+                    print(f"round {rnd} {name:17s} QoS 1 PUBLISH -> PUBACK p50 {pct(r, .5):.0f} us p99 "
+                          f"{pct(r, .99):.0f} us (n={len(r)})", flush=True)
                 for name, kind in lat_cases if rnd % 2 == 0 else lat_cases[::-1]:
                     if name == "wrapyfi":
                         r = wrapyfi.latency(args.seconds, jpeg)  # type: ignore[union-attr]
                     else:
                         r = latency_mqtt(started[name][1], kind, args.seconds, jpeg)
                     lat.setdefault((name, kind), []).append(r)
-                    la, pc = r["latency_us"], r["publish_us"]
-                    print(
-                        f"round {rnd} {name:10s} {kind:7s} expression latency beside 30 fps JPEG: p50 "
-                        f"{pct(la, .5) / 1e3:.3f} ms  p99 {pct(la, .99) / 1e3:.3f} ms  (n={len(la)}); "
-                        f"publish call p50 {pct(pc, .5):.0f} us p99 {pct(pc, .99):.0f} us",
-                        flush=True,
-                    )
+                    la = r["latency_us"]
+                    print(f"round {rnd} {name:10s} {kind:7s} expression latency beside 30 fps JPEG: p50 "
+                          f"{pct(la, .5) / 1e3:.3f} ms  p99 {pct(la, .99) / 1e3:.3f} ms  (n={len(la)})", flush=True)
         finally:
             if wrapyfi is not None:
                 wrapyfi.close()
@@ -615,45 +724,38 @@ def main() -> int:
     def ratio(a: float | None, b: float | None) -> str:
         return "–" if a is None or b is None or not b else f"{a / b:.2f}"
 
-    print(f"\nmedians of {args.rounds} round(s); {args.publishers} publisher processes; payload {PAYLOAD} B; "
-          f"frames {len(jpeg)} B JPEG 320x240 at 30 fps; expressions {len(encode(expression(0)))} B at {PING_HZ} Hz")
-    print("| case | ferhal-broker | mosquitto | wrapyfi ZeroMQ | ferhal / mosquitto | ferhal / wrapyfi |")
+    print(f"\nmedians of {args.rounds} round(s); raw-socket load generators, one process each; payload {PAYLOAD} B")
+    print("| case | ferhal-broker | mosquitto | ferhal / mosquitto | broker CPU µs/msg ferhal / mosquitto "
+          "| busiest generator (% of a core) |")
     print("|---|---|---|---|---|---|")
-    for i, what, spec in ((0, "msg/s delivered", ",.0f"), (2, "broker CPU µs per delivered msg", ".1f")):
-        for qos, fanout in cases:
-            k = f"qos{qos} fan-out {fanout}"
-            f, m, w = tmed("ferhal", k, i), tmed("mosquitto", k, i), tmed("wrapyfi", k, i)
-            lost = min((r[1] for name in peers for r in tput.get((name, k), [])), default=1.0)
-            note = "" if lost >= 0.999 or i else f" (min delivered {lost:.1%})"
-            print(f"| {what}, QoS {qos}, fan-out {fanout}{note} | {fmt(f, spec)} | {fmt(m, spec)} | {fmt(w, spec)} "
-                  f"| {ratio(f, m)} | {ratio(f, w)} |")
-    w50, w99 = lmed("wrapyfi", "wrapyfi", "latency_us", .5), lmed("wrapyfi", "wrapyfi", "latency_us", .99)
-    for kind, label in (("paho", "bare paho"), ("bus", "ferhal.bus")):  # paho with TCP_NODELAY, like ferhal.bus
-        for q, qn, w in ((.5, "p50", w50), (.99, "p99", w99)):
-            f, m = lmed("ferhal", kind, "latency_us", q), lmed("mosquitto", kind, "latency_us", q)
-            f, m, w_ = (None if v is None else v / 1e3 for v in (f, m, w))
-            print(f"| expression latency {qn} (ms), {label} | {fmt(f, '.3f')} | {fmt(m, '.3f')} | {fmt(w_, '.3f')} "
-                  f"| {ratio(f, m)} | {ratio(f, w_)} |")
-    print("\nwhere the time goes (µs, p50 unless marked; medians over rounds). tx = publish call start -> the network"
-          " thread's socket write; rx = first socket read of the message -> its callback; wire = latency - tx - rx"
-          " (kernel, broker, wake-ups)")
-    cols = (("publish_us", .5), ("publish_us", .99), ("tx_handoff_us", .5), ("tx_handoff_us", .99),
-            ("rx_handoff_us", .5), ("rx_handoff_us", .99), ("latency_us", .5), ("latency_us", .99))
-    print("| path | publish call | publish call p99 | tx | tx p99 | rx | rx p99 | latency | latency p99 | wire "
-          "| receiver decode |\n|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, kind in lat_cases:
-        label = {
-            "tcp": "bare TCP socket, no broker (floor)",
-            "wrapyfi": "wrapyfi ZeroMQ via its proxy",
-            "nagle": "ferhal-broker, bare paho with Nagle on (paho's default)",
-            "paho": f"{'ferhal-broker' if name == 'ferhal' else name}, bare paho (TCP_NODELAY)",
-            "bus": f"{'ferhal-broker' if name == 'ferhal' else name}, ferhal.bus",
-        }[kind]
-        v = [lmed(name, kind, key, q) for key, q in cols]
-        tx, rx, total = v[2], v[4], v[6]
-        wire = total - tx - rx if total is not None and tx is not None and rx is not None else None
-        cells = [fmt(x, ".0f") for x in v] + [fmt(wire, ".0f"), fmt(lmed(name, kind, "decode_us", .5), ".1f")]
-        print(f"| {label} | " + " | ".join(cells) + " |")
+    for label, *_rest in cases[:3]:
+        f, m = tmed("ferhal", label, 0), tmed("mosquitto", label, 0)
+        fc, mc = tmed("ferhal", label, 2), tmed("mosquitto", label, 2)
+        g = max(tmed("ferhal", label, 3) or 0, tmed("mosquitto", label, 3) or 0)
+        lost = min((r[1] for k, runs in tput.items() if k[1] == label for r in runs), default=1.0)
+        note = "" if lost >= 0.999 else f" (min delivered {lost:.1%})"
+        print(f"| msg/s delivered, {label}{note} | {fmt(f, ',.0f')} | {fmt(m, ',.0f')} | {ratio(f, m)} "
+              f"| {fmt(fc, '.1f')} / {fmt(mc, '.1f')} | {g:.0%} |")
+    for kind, label in (("paho", "bare paho"), ("bus", "ferhal.bus")):
+        f, m = lmed("ferhal", kind, "latency_us", .5), lmed("mosquitto", kind, "latency_us", .5)
+        f99, m99 = lmed("ferhal", kind, "latency_us", .99), lmed("mosquitto", kind, "latency_us", .99)
+        print(f"| expression latency p50 (ms) beside 30 fps frames, {label} | {fmt(f and f / 1e3, '.3f')} "
+              f"| {fmt(m and m / 1e3, '.3f')} | {ratio(f, m)} | p99 {fmt(f99 and f99 / 1e3, '.3f')} / "
+              f"{fmt(m99 and m99 / 1e3, '.3f')} ms | |")
+    floor = lmed("ferhal", "tcp", "latency_us", .5)
+    floor_ms = fmt(floor and floor / 1e3, ".3f")
+    print(f"| bare TCP socket between the same processes, no broker (floor), p50 (ms) | {floor_ms} | | | | |")
+    label = cases[3][0]
+    print(f"\npersistence: {label} ({cases[3][3]} messages), and QoS 1 PUBLISH -> PUBACK round trip at {PING_HZ} Hz")
+    print("| broker | msg/s delivered | vs. the same broker without persistence | PUBACK p50 (µs) | PUBACK p99 (µs) |")
+    print("|---|---|---|---|---|")
+    for name in persist_peers:
+        base = "ferhal" if name.startswith("ferhal") else "mosquitto"
+        r = tmed(name, label, 0)
+        a50 = statistics.median(pct(x, .5) for x in acks[name]) if acks.get(name) else None
+        a99 = statistics.median(pct(x, .99) for x in acks[name]) if acks.get(name) else None
+        print(f"| {name} | {fmt(r, ',.0f')} | {ratio(r, tmed(base, label, 0))} | {fmt(a50, '.0f')} "
+              f"| {fmt(a99, '.0f')} |")
     print(f"\nwhole run {time.monotonic() - t_start:.0f} s")
     return 0
 

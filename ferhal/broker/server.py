@@ -217,11 +217,16 @@ class Connection(asyncio.Protocol):
     # -- output ----------------------------------------------------------------------------------
 
     def send(self, data: bytes) -> None:
-        """Queue bytes for the socket; written together once this loop iteration ends."""
+        """Queue bytes for the socket; written together when the input batch in hand is done (or, outside
+        one, at the end of this loop iteration)."""
         self._out.append(data)
         if not self._flush_scheduled:
             self._flush_scheduled = True
-            self.loop.call_soon(self._flush)
+            b = self.broker
+            b.dirty.append(self)
+            if not b.flush_pending:
+                b.flush_pending = True
+                self.loop.call_soon(b.flush_dirty)
 
     def _flush(self) -> None:
         self._flush_scheduled = False
@@ -340,6 +345,7 @@ class Connection(asyncio.Protocol):
             self._commit_then_ack()
         if self.connected and not self.closing:
             self.pump()
+        self.broker.flush_dirty()  # what this batch produced goes out now, not one loop pass later
         if sliced and not self.closing and not self._slice_pending:
             self._slice_pending = True
             if self.transport is not None:
@@ -662,6 +668,8 @@ class Broker:
         self.connections: set[Connection] = set()
         self.pending: dict[Connection, None] = {}  # not yet CONNECTed, oldest first
         self.n_connected = 0
+        self.dirty: list[Connection] = []  # connections with output queued in this batch
+        self.flush_pending = False  # a flush_dirty is scheduled with call_soon
         self.stats = Stats()
         self.authenticator: Authenticator | None = None
         if self.config.users_file is not None or not self.config.anonymous_allowed:
@@ -843,6 +851,16 @@ class Broker:
                     self.track(s, d)
                 self.enqueue(s, d)
         return len(targets)
+
+    def flush_dirty(self) -> None:
+        """Write every connection's queued output."""
+        self.flush_pending = False
+        dirty = self.dirty
+        if dirty:
+            self.dirty = []
+            for c in dirty:
+                if c._flush_scheduled:
+                    c._flush()
 
     def publish_will(self, will: Message, username: str | None, client_id: str) -> None:
         """Publish a will message if the ACL lets its owner publish there."""
