@@ -30,6 +30,9 @@ _PUBREC = 0x50
 _PUBREL = 0x62
 _PUBCOMP = 0x70
 _PINGRESP = b"\xd0\x00"
+# The largest CONNECT: 5-byte fixed header, 10-byte variable header and five length-prefixed fields of at
+# most 65535 bytes (client id, will topic, will message, user name, password): the bound before CONNECT.
+CONNECT_MAX = 5 + 10 + 5 * (2 + 65535)
 ROUTE_SLICE = 2000  # packets + deliveries per turn of one connection's input before others are served
 _ACK_TYPES = frozenset((_PUBACK, _PUBREC, _PUBREL, _PUBCOMP))
 _ACK_FIRST = {codec.Puback: _PUBACK, codec.Pubrec: _PUBREC, codec.Pubrel: _PUBREL, codec.Pubcomp: _PUBCOMP}
@@ -300,6 +303,8 @@ class Connection(asyncio.Protocol):
         buf = self.buf
         pos = 0
         limit = self.broker.config.max_packet_size
+        if not self.connected:
+            limit = min(limit, CONNECT_MAX)
         self._work = 0
         sliced = False
         try:
@@ -328,13 +333,14 @@ class Connection(asyncio.Protocol):
                     self._on_ack(first, pid)
                     self._work += 1
                     continue
-                body = bytes(buf[pos + hlen : end])
-                pos = end
                 self._work += 1
                 if first & 0xF0 == 0x30 and self.connected:
-                    self._on_publish(first, body)
-                else:
-                    self._dispatch(codec.decode_body(first, body))
+                    self._on_publish(first, buf, pos + hlen, end)  # parsed in place: the hot path
+                    pos = end
+                    continue
+                body = bytes(buf[pos + hlen : end])
+                pos = end
+                self._dispatch(codec.decode_body(first, body))
         except MalformedPacket as exc:
             self.broker.stats.packets_malformed += 1
             log.warning("%s (%s): protocol violation, closing: %s", self.client_id or "-", self.peer, exc)
@@ -434,40 +440,58 @@ class Connection(asyncio.Protocol):
                     store.del_incoming(s.client_id, pid)  # type: ignore[union-attr]
             self.send(_ack(_PUBCOMP, pid))
 
-    def _on_publish(self, first: int, body: bytes) -> None:
-        p = codec.decode_body(first, body)
-        assert isinstance(p, codec.Publish)
+    def _on_publish(self, first: int, buf: bytearray, start: int, end: int) -> None:
+        """A PUBLISH body in ``buf[start:end]``: the checks of codec's decoder (spec 3.3), without building
+        a Publish; the topic's length-prefixed wire bytes are kept for re-encoding it to subscribers."""
+        qos = (first >> 1) & 3
+        if qos == 3:
+            raise MalformedPacket("PUBLISH QoS: 3 is not a valid QoS (spec MQTT-3.3.1-4)")
+        if end - start < 2:
+            raise MalformedPacket(f"PUBLISH topic name length: needs 2 bytes, {end - start} left (truncated packet)")
+        tend = start + 2 + ((buf[start] << 8) | buf[start + 1])
+        body = tend + 2 if qos else tend
+        if body > end:
+            raise MalformedPacket(f"PUBLISH topic name: needs {body - start - 2} bytes, {end - start - 2} left "
+                                  "(truncated packet)")
+        topic_bytes = bytes(buf[start:tend])
+        topic = codec.check_utf8(topic_bytes[2:], "PUBLISH topic name")
+        if not topic:
+            raise MalformedPacket("PUBLISH topic name: empty (spec MQTT-4.7.3-1)")
+        if "+" in topic or "#" in topic:
+            raise MalformedPacket(f"PUBLISH topic name: {topic[:64]!r} contains a wildcard (spec MQTT-3.3.2-2)")
+        pid = 0
+        if qos:
+            pid = (buf[tend] << 8) | buf[tend + 1]
+            if not pid:
+                raise MalformedPacket("PUBLISH packet identifier: 0 is not allowed (spec 2.3.1)")
         b = self.broker
         b.stats.messages_received += 1
         s = self.session
         assert s is not None
-        qos = p.qos
+        m = Message(topic, bytes(buf[body:end]), qos, bool(first & 1), topic_bytes)
         # In sync mode acknowledgements wait in _held until the store has committed (end of _process).
         ack = self._held.append if b.sync else self.send
         if qos == 2:
-            pid = p.packet_id
-            assert pid is not None
             if pid in s.incoming_qos2:
                 ack(_ack(_PUBREC, pid))
                 return  # a duplicate: already routed once (delivery method B, spec 4.3.3)
             s.incoming_qos2.add(pid)
             if s.stored:
                 b.store.add_incoming(s.client_id, pid)  # type: ignore[union-attr]
-            self._route(s, p)
+            self._route(s, m)
             ack(_ack(_PUBREC, pid))
             return
-        self._route(s, p)
+        self._route(s, m)
         if qos == 1:
-            assert p.packet_id is not None
-            ack(_ack(_PUBACK, p.packet_id))
+            ack(_ack(_PUBACK, pid))
 
-    def _route(self, s: Session, p: codec.Publish) -> None:
+    def _route(self, s: Session, m: Message) -> None:
         b = self.broker
-        if not b.may_publish(self.username, s.client_id, p.topic):
+        if not b.may_publish(self.username, s.client_id, m.topic):
             b.stats.publish_denied += 1
-            log.debug("%s: publish to %s denied", s.client_id, p.topic)
+            log.debug("%s: publish to %s denied", s.client_id, m.topic)
             return
-        self._work += b.publish(Message(p.topic, p.payload, p.qos, p.retain))
+        self._work += b.publish(m)
 
     # -- CONNECT ---------------------------------------------------------------------------------
 

@@ -17,9 +17,10 @@ class Message:
 
     __slots__ = ("topic", "topic_bytes", "payload", "qos", "retain", "_qos0_packet", "_heads")
 
-    def __init__(self, topic: str, payload: bytes, qos: int, retain: bool = False) -> None:
+    def __init__(self, topic: str, payload: bytes, qos: int, retain: bool = False,
+                 topic_bytes: bytes | None = None) -> None:
         self.topic = topic
-        self.topic_bytes = encode_string(topic, "topic name")
+        self.topic_bytes = topic_bytes if topic_bytes is not None else encode_string(topic, "topic name")
         self.payload = payload
         self.qos = qos
         self.retain = retain

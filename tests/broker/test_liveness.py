@@ -148,3 +148,17 @@ def test_idle_sockets_do_not_lock_out_a_real_client(ferhal_factory) -> None:
         for s in idle:
             s.close()
         resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+
+
+def test_pending_connection_cannot_announce_a_huge_connect(ferhal_factory) -> None:
+    """Before CONNECT the packet bound is what a CONNECT can hold (327,700 bytes), not max_packet_size (16 MiB),
+    so max_pending idle connections can hold at most max_pending x 320 KiB."""
+    b = ferhal_factory()
+    r = Raw(b.port)
+    r.send(b"\x10" + codec.encode_remaining_length(1 << 20) + b"\x00\x04MQTT")  # a 1 MiB "CONNECT"
+    assert r.closed_by_broker()
+    assert "over the limit 327700" in b.log_text()
+    ok = Raw(b.port)
+    assert ok.connect(uid("ok")).return_code == 0  # a real CONNECT is not affected
+    for c in (r, ok):
+        c.close()
