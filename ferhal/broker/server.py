@@ -744,9 +744,9 @@ class Broker:
             self.addresses["mqtts"] = srv.sockets[0].getsockname()[:2]
         for kind, (host, port) in self.addresses.items():
             log.info("listening on %s://%s:%d", kind, host, port)
-        if not is_loopback(cfg.host) and cfg.users_file is None and cfg.anonymous_allowed:
+        if not is_loopback(cfg.host) and cfg.anonymous_allowed:
             log.warning(
-                "listening on %s with anonymous access and no users file: anyone on the network can drive "
+                "listening on %s with anonymous access allowed: anyone on the network can drive "
                 "the robots; set [auth] users_file (ferhal-broker passwd FILE USER) and [tls] (README, broker)",
                 cfg.host,
             )

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from broker_helpers import MOSQUITTO, BrokerProc, _stop, _wait_listening, broker_command, check_ferhal_log, free_port
 
-from ferhal.broker.auth import Acl
+from ferhal.broker.auth import Acl, set_password
 from ferhal.broker.config import AclRule
 
 FERHAL_ACL = """
@@ -118,11 +118,17 @@ def test_passwd_refuses_wildcard_user_names(tmp_path: Path, user: str) -> None:
     assert not f.exists()
 
 
-def test_non_loopback_host_without_users_file_warns(tmp_path: Path) -> None:
+@pytest.mark.parametrize("anonymous_by", ["no users file", "allow_anonymous"])
+def test_non_loopback_host_with_anonymous_access_warns(tmp_path: Path, anonymous_by: str) -> None:
     port = free_port()
     logf = tmp_path / "log"
+    extra: list[str] = []
+    if anonymous_by == "allow_anonymous":
+        set_password(tmp_path / "users", "alice", "pw")
+        (tmp_path / "b.toml").write_text('[auth]\nusers_file = "users"\nallow_anonymous = true\n')
+        extra = ["--config", str(tmp_path / "b.toml")]
     with open(logf, "wb") as fh:
-        proc = subprocess.Popen(broker_command() + ["--host", "0.0.0.0", "--port", str(port)],
+        proc = subprocess.Popen(broker_command() + ["--host", "0.0.0.0", "--port", str(port), *extra],
                                 stdout=fh, stderr=subprocess.STDOUT)
     b = BrokerProc("ferhal", port, proc, logf)
     try:
@@ -133,11 +139,18 @@ def test_non_loopback_host_without_users_file_warns(tmp_path: Path) -> None:
     assert "WARNING" in text and "anonymous" in text and "users_file" in text
 
 
-def test_loopback_host_does_not_warn(tmp_path: Path) -> None:
+@pytest.mark.parametrize("where", ["loopback", "users file"])
+def test_no_warning_without_network_anonymous_access(tmp_path: Path, where: str) -> None:
     port = free_port()
     logf = tmp_path / "log"
+    extra: list[str] = []
+    if where == "users file":
+        set_password(tmp_path / "users", "alice", "pw")
+        (tmp_path / "b.toml").write_text('[auth]\nusers_file = "users"\n')
+        extra = ["--host", "0.0.0.0", "--config", str(tmp_path / "b.toml")]
     with open(logf, "wb") as fh:
-        proc = subprocess.Popen(broker_command() + ["--port", str(port)], stdout=fh, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(broker_command() + ["--port", str(port), *extra], stdout=fh,
+                                stderr=subprocess.STDOUT)
     b = BrokerProc("ferhal", port, proc, logf)
     try:
         _wait_listening(b, port)
