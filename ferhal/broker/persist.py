@@ -97,7 +97,8 @@ class Store:
         row = self.db.execute("SELECT max(id) FROM msgs").fetchone()
         self._next_id = (row[0] or 0) + 1
         self._ops: list[tuple[str, tuple[Any, ...]]] = []  # sessions, subs, incoming, retained: in order
-        self._ins: dict[int, list[Any]] = {}  # message rows not yet written
+        self._ins: dict[int, tuple[str, Any]] = {}  # deliveries not yet written: id -> (client id, Delivery)
+        self.flushed = self._next_id - 1  # every id up to this one went into a commit already
         self._upd: dict[int, tuple[int | None, str]] = {}
         self._del: set[int] = set()
         self.urgent = False  # something a client will be told is stored (sync mode commits it at once)
@@ -144,7 +145,7 @@ class Store:
 
     def del_session(self, client_id: str) -> None:
         """Forget a session with its subscriptions, messages and QoS 2 ids."""
-        for mid in [mid for mid, row in self._ins.items() if row[1] == client_id]:
+        for mid in [mid for mid, (cid, _d) in self._ins.items() if cid == client_id]:
             del self._ins[mid]
             self._upd.pop(mid, None)
         for sql in _DEL_SESSION:
@@ -164,29 +165,32 @@ class Store:
     def del_incoming(self, client_id: str, pid: int) -> None:
         self._ops.append(("DELETE FROM incoming WHERE client_id=? AND pid=?", (client_id, pid)))
 
-    def new_msg(self, client_id: str, topic: str, payload: bytes, qos: int, retain: bool) -> int:
-        """Record a delivery owed to a persistent session; returns its id."""
+    def new_msg(self, client_id: str, delivery: Any) -> int:
+        """Record a QoS 1/2 delivery (a sessions.Delivery) owed to a persistent session; returns its id. Its
+        row is built at commit time from the delivery's state then, so changes before it cost nothing."""
         mid = self._next_id
-        self._next_id += 1
-        self._ins[mid] = [mid, client_id, topic, payload, qos, int(retain), None, "queued"]
+        self._next_id = mid + 1
+        self._ins[mid] = (client_id, delivery)
         self.urgent = True
         return mid
 
-    def set_msg(self, mid: int, pid: int | None, state: str) -> None:
-        """A delivery was sent (``publish``) or its PUBREC came (``pubrel``)."""
-        row = self._ins.get(mid)
-        if row is not None:
-            row[6], row[7] = pid, state
+    def set_msg(self, delivery: Any) -> None:
+        """A delivery was sent (state ``publish``) or its PUBREC came (``pubrel``)."""
+        mid = delivery.rid
+        if mid > self.flushed:
+            pass  # not written yet: the row will carry the delivery's state
         else:
-            self._upd[mid] = (pid, state)
-        if state == "pubrel":
+            self._upd[mid] = (delivery.pid or None, delivery.state)
+        if delivery.state == "pubrel":
             self.urgent = True  # once PUBREL is sent the PUBLISH must never be re-sent (spec 4.3.3)
 
     def del_msg(self, mid: int) -> None:
         """A delivery was acknowledged (or dropped): forget it."""
-        if self._ins.pop(mid, None) is None:
+        if mid > self.flushed:
+            self._ins.pop(mid, None)
+        else:
             self._del.add(mid)
-        self._upd.pop(mid, None)
+            self._upd.pop(mid, None)
 
     # -- writing ---------------------------------------------------------------------------------
 
@@ -195,9 +199,12 @@ class Store:
         if not self.dirty:
             self.urgent = False
             return True
-        ops, ins, upd, dels = self._ops, self._ins, self._upd, self._del
+        ops, pending, upd, dels = self._ops, self._ins, self._upd, self._del
         self._ops, self._ins, self._upd, self._del = [], {}, {}, set()
         self.urgent = False
+        self.flushed = self._next_id - 1
+        ins = [(mid, cid, d.message.topic, d.message.payload, d.qos, int(d.retain), d.pid or None, d.state)
+               for mid, (cid, d) in pending.items()]
         try:
             self._write(ops, ins, upd, dels)
             return True
@@ -207,12 +214,12 @@ class Store:
         # Keep what frees or changes little (deletions, state); drop what grows the store.
         keep = [(sql, args) for sql, args in ops if sql.startswith("DELETE")]
         try:
-            self._write(keep, {}, upd, dels)
+            self._write(keep, [], upd, dels)
         except sqlite3.Error as exc:
             self._report(exc)
         return False
 
-    def _write(self, ops: list[tuple[str, tuple[Any, ...]]], ins: dict[int, list[Any]],
+    def _write(self, ops: list[tuple[str, tuple[Any, ...]]], ins: list[tuple[Any, ...]],
                upd: dict[int, tuple[int | None, str]], dels: set[int]) -> None:
         db = self.db
         try:
@@ -220,7 +227,7 @@ class Store:
             for sql, args in ops:
                 db.execute(sql, args)
             if ins:
-                db.executemany("INSERT OR REPLACE INTO msgs VALUES (?, ?, ?, ?, ?, ?, ?, ?)", ins.values())
+                db.executemany("INSERT OR REPLACE INTO msgs VALUES (?, ?, ?, ?, ?, ?, ?, ?)", ins)
             if upd:
                 db.executemany("UPDATE msgs SET pid=?, state=? WHERE id=?", [(p, s, m) for m, (p, s) in upd.items()])
             if dels:

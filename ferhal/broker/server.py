@@ -279,8 +279,9 @@ class Connection(asyncio.Protocol):
         if d.qos:
             pid = s.next_packet_id()
             s.inflight[pid] = Inflight(d, "publish")
+            d.pid, d.state = pid, "publish"
             if d.rid:
-                self.broker.store.set_msg(d.rid, pid, "publish")  # type: ignore[union-attr]
+                self.broker.store.set_msg(d)  # type: ignore[union-attr]
         self.broker.stats.messages_sent += 1
         self.send(s.publish_packet(d, pid))
 
@@ -423,9 +424,9 @@ class Connection(asyncio.Protocol):
         elif first == _PUBREC:
             e = s.inflight.get(pid)
             if e is not None and e.delivery.qos == 2:
-                e.state = "pubrel"
+                e.state = e.delivery.state = "pubrel"
                 if e.delivery.rid:
-                    store.set_msg(e.delivery.rid, pid, "pubrel")  # type: ignore[union-attr]
+                    store.set_msg(e.delivery)  # type: ignore[union-attr]
             self.send(_ack(_PUBREL, pid))
         elif first == _PUBCOMP:
             e = s.inflight.get(pid)
@@ -791,19 +792,19 @@ class Broker:
                 d = Delivery(Message(sm.topic, sm.payload, sm.qos, sm.retain), sm.qos, sm.retain, sm.id)
                 if sm.state == "queued" or sm.pid is None or sm.pid in s.inflight:
                     s.queue.append(d)
-                    queued += 1
                 else:
+                    d.pid, d.state = sm.pid, sm.state
                     s.inflight[sm.pid] = Inflight(d, sm.state)
-                    queued += 1
+                queued += 1
             self.sessions[st.client_id] = s
         log.info("persistence (%s) %s: %d retained message(s), %d session(s), %d QoS 1/2 message(s)",
                  self.config.persistence, self.store.path, len(retained), len(stored), queued)
 
     def track(self, s: Session, d: Delivery) -> None:
         """Record a QoS 1/2 delivery owed to a stored session."""
-        m = d.message
-        d.rid = self.store.new_msg(s.client_id, m.topic, m.payload, d.qos, d.retain)  # type: ignore[union-attr]
-        self._urgent()
+        d.rid = self.store.new_msg(s.client_id, d)  # type: ignore[union-attr]
+        if self.sync:
+            self._urgent()
 
     def enqueue(self, s: Session, d: Delivery) -> None:
         """Queue a delivery (bounded); a stored one that was not kept is forgotten by the store too."""

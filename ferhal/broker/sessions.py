@@ -59,6 +59,8 @@ class Delivery:
     qos: int
     retain: bool = False
     rid: int = 0  # its row in the persistence store (0: not stored)
+    pid: int = 0  # packet id once sent (QoS 1/2)
+    state: str = "queued"  # "queued", "publish" (sent, awaiting PUBACK/PUBREC), "pubrel" (awaiting PUBCOMP)
 
 
 @dataclass(slots=True)

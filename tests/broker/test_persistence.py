@@ -311,3 +311,33 @@ def test_unreadable_store_is_one_line_exit_2(tmp_path: Path) -> None:
                          text=True, timeout=30)
     assert res.returncode == 2 and "move the file away" in res.stderr, res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_store_writes_only_what_is_still_owed_at_commit(tmp_path: Path) -> None:
+    """A delivery acknowledged before the next commit never reaches the file; one still owed is written
+    with its state at commit time, and an acknowledgement after that deletes its row."""
+    from ferhal.broker.persist import Store
+    from ferhal.broker.sessions import Delivery, Message
+
+    store = Store(tmp_path, "interval", 1 << 20)
+    gone = Delivery(Message("a/b", b"acked early", 1), 1)
+    kept = Delivery(Message("a/b", b"still owed", 1), 1)
+    gone.rid = store.new_msg("c1", gone)
+    kept.rid = store.new_msg("c1", kept)
+    kept.pid, kept.state = 7, "publish"
+    store.set_msg(kept)
+    store.del_msg(gone.rid)
+    assert store.commit()
+    db = sqlite3.connect(tmp_path / "ferhal-broker.sqlite3")
+    rows = db.execute("SELECT client_id, topic, payload, qos, pid, state FROM msgs").fetchall()
+    assert rows == [("c1", "a/b", b"still owed", 1, 7, "publish")]
+    kept.state = "pubrel"
+    store.set_msg(kept)
+    assert store.urgent  # sync mode commits this at once: PUBLISH must never be re-sent after PUBREL
+    assert store.commit()
+    assert db.execute("SELECT state FROM msgs").fetchall() == [("pubrel",)]
+    store.del_msg(kept.rid)
+    assert store.commit()
+    assert db.execute("SELECT count(*) FROM msgs").fetchone() == (0,)
+    db.close()
+    store.close()
