@@ -31,12 +31,19 @@ class BrokerConfig:
     max_connections: int = 1024
     max_queued_messages: int = 1000
     max_inflight: int = 20
-    connect_timeout: float = 10.0
+    connect_timeout: float = 5.0
+    max_pending: int = 256  # connections that have not sent CONNECT yet; a new one evicts the oldest
+    write_stall_timeout: float | None = None  # None: 1.5 x the client's keep-alive, 30 s without one
     max_retained: int = 100_000
     max_sessions: int = 10_000  # live + offline persistent; the oldest offline one is evicted for a new one
     max_subscriptions: int = 10_000  # topic filters per client; beyond it SUBACK 0x80
     # $SYS
     sys_interval: float = 10.0
+    # persistence (README, broker): off without a path; with one, "sync" unless mode says otherwise
+    persistence_path: Path | None = None
+    persistence_mode: str | None = None  # "off" | "interval" | "sync"
+    persistence_interval: float = 1.0
+    persistence_max_bytes: int = 1 << 30
     # auth
     users_file: Path | None = None
     allow_anonymous: bool | None = None  # None: true without a users file, false with one
@@ -55,6 +62,13 @@ class BrokerConfig:
         if self.allow_anonymous is not None:
             return self.allow_anonymous
         return self.users_file is None
+
+    @property
+    def persistence(self) -> str:
+        """The effective persistence mode: "off", "interval" or "sync"."""
+        if self.persistence_path is None:
+            return "off"
+        return self.persistence_mode or "sync"
 
     @property
     def tls_enabled(self) -> bool:
@@ -91,10 +105,22 @@ class BrokerConfig:
             raise ConfigError(f"limits.max_packet_size: {self.max_packet_size} is over MQTT's 268435460")
         if self.max_inflight > 65535:
             raise ConfigError(f"limits.max_inflight: {self.max_inflight} must be at most 65535")
+        if self.max_pending < 1:
+            raise ConfigError(f"limits.max_pending: {self.max_pending} must be at least 1")
+        if self.write_stall_timeout is not None and self.write_stall_timeout <= 0:
+            raise ConfigError(f"limits.write_stall_timeout: {self.write_stall_timeout} must be > 0")
         if self.connect_timeout <= 0:
             raise ConfigError(f"limits.connect_timeout: {self.connect_timeout} must be > 0")
         if self.sys_interval < 0:
             raise ConfigError(f"sys.interval: {self.sys_interval} must be >= 0 (0 disables $SYS)")
+        if self.persistence_mode not in (None, "off", "interval", "sync"):
+            raise ConfigError(f"persistence.mode: {self.persistence_mode!r} is not one of off, interval, sync")
+        if self.persistence_mode in ("interval", "sync") and self.persistence_path is None:
+            raise ConfigError(f"persistence.mode = {self.persistence_mode!r} needs persistence.path (a folder)")
+        if not self.persistence_interval > 0:
+            raise ConfigError(f"persistence.interval_s: {self.persistence_interval} must be > 0")
+        if self.persistence_max_bytes < 65536:
+            raise ConfigError(f"persistence.max_bytes: {self.persistence_max_bytes} must be at least 65536")
         if (self.tls_certfile is None) != (self.tls_keyfile is None):
             raise ConfigError("tls: certfile and keyfile must be given together")
         if not self.plain and not self.tls_enabled:
@@ -111,15 +137,23 @@ _SCHEMA: dict[str, dict[str, tuple[str, type | tuple[type, ...]]]] = {
         "max_queued_messages": ("max_queued_messages", int),
         "max_inflight": ("max_inflight", int),
         "connect_timeout": ("connect_timeout", (int, float)),
+        "max_pending": ("max_pending", int),
+        "write_stall_timeout": ("write_stall_timeout", (int, float)),
         "max_retained": ("max_retained", int),
         "max_sessions": ("max_sessions", int),
         "max_subscriptions": ("max_subscriptions", int),
     },
     "sys": {"interval": ("sys_interval", (int, float))},
+    "persistence": {
+        "path": ("persistence_path", str),
+        "mode": ("persistence_mode", str),
+        "interval_s": ("persistence_interval", (int, float)),
+        "max_bytes": ("persistence_max_bytes", int),
+    },
     "auth": {"users_file": ("users_file", str), "allow_anonymous": ("allow_anonymous", bool)},
     "tls": {"port": ("tls_port", int), "certfile": ("tls_certfile", str), "keyfile": ("tls_keyfile", str)},
 }
-_PATHS = {"users_file", "tls_certfile", "tls_keyfile"}
+_PATHS = {"users_file", "tls_certfile", "tls_keyfile", "persistence_path"}
 
 
 def _rule(where: str, raw: Any) -> AclRule:
