@@ -11,6 +11,8 @@ DEVICES: dict[str, tuple[str, str]] = {
     "icub-face": ("ferhal.firmware_mocks.icub_face", "an iCub classic face board on a pseudo-terminal"),
     "pepper": ("ferhal.firmware_mocks.naoqi_leds", "a NAOqi ALLeds service on loopback (libqi)"),
     "led-board": ("ferhal.firmware_mocks.led_board", "a protocol-v1 LED board on a pty or virtual CAN"),
+    "icub-yarp": ("ferhal.firmware_mocks.icub_yarp", "an iCub face on YARP: emotionInterface and the face raw port"),
+    "yarp-server": ("ferhal.firmware_mocks.yarp_names", "a tiny YARP name server (text protocol) on loopback"),
 }
 
 
