@@ -8,6 +8,7 @@ restarted on another TCP port is found again. Every read has a deadline and a si
 from __future__ import annotations
 
 import os
+import select
 import socket
 import threading
 import time
@@ -59,6 +60,24 @@ class Connection:
     def connected(self) -> bool:
         """True while a socket to the port is open."""
         return self._sock is not None
+
+    def alive(self) -> bool:
+        """False when the open socket was closed by the peer (or there is none); never blocks."""
+        with self._lock:
+            sock = self._sock
+            if sock is None:
+                return False
+            try:
+                ready, _, _ = select.select([sock], [], [], 0)
+                if not ready:
+                    return True
+                data = sock.recv(1, socket.MSG_PEEK)
+            except (OSError, ValueError):
+                data = b""
+            if not data:
+                self._drop()
+                return False
+            return True  # unexpected bytes; the next call will read and judge them
 
     def connect(self) -> names.Contact:
         """Query the name server and connect now (calls connect lazily otherwise)."""
