@@ -149,7 +149,7 @@ class IcubYarpDriver(Driver):
             text = to_text(bottle)
             if reply is not None and (not reply or reply[0] != Vocab("ok")):
                 self.stats["failures"] += 1
-                failed = f"emotionInterface {self.port} answered {to_text(reply)[:80]!r} to {text!r}"
+                failed = failed or f"emotionInterface {self.port} answered {to_text(reply)[:80]!r} to {text!r}"
                 continue
             if bottle[:2] == ["set", "all"] and bottle[2] in self.plan.unknown and bottle[2] not in self._warned:
                 self._warned.add(bottle[2])
