@@ -107,6 +107,7 @@ class _Port:
         try:
             conn.settimeout(None)
             head = recv_exact(conn, 8)
+            log.debug("%s: connection header %r", self.name, head)
             if head[:2] == b"YA" and head[6:] == b"RP":
                 self._tcp(conn, struct.unpack("<i", head[2:6])[0] == 7777 + 131)
             elif head in (b"CONNECT ", b"CONNACK "):
@@ -123,7 +124,7 @@ class _Port:
         n = struct.unpack("<i", recv_exact(conn, 4))[0]
         if not 0 < n <= 1024:
             raise WireError(f"sender name of {n} bytes")
-        recv_exact(conn, n)
+        log.debug("%s: sender %r, acks %s", self.name, recv_exact(conn, n), acks)
         conn.sendall(b"YA" + struct.pack("<H", self.port) + b"\0\0RP")
         while True:
             payload = read_message(conn)
@@ -149,6 +150,7 @@ class _Port:
             if acks:
                 conn.sendall(ACK)
             if self.mock.quitting.is_set() and self.rpc:
+                threading.Thread(target=self.mock.vanish, daemon=True).start()
                 return
 
     def _text(self, conn: socket.socket, acks: bool) -> None:
@@ -167,6 +169,7 @@ class _Port:
             if acks:
                 conn.sendall(b"<ACK>\r\n")
             if self.mock.quitting.is_set() and self.rpc:
+                threading.Thread(target=self.mock.vanish, daemon=True).start()
                 return
 
 
@@ -303,8 +306,7 @@ class IcubYarpMock:
         words = [_word(x) for x in bottle]
         head = words[0] if words else ""
         if head in ("quit", "exit", "bye"):
-            self.quitting.set()
-            threading.Thread(target=self.vanish, daemon=True).start()
+            self.quitting.set()  # the port closes once this reply is out (see _Port)
             return [Vocab("fail"), Vocab("bye")]
         if head == "help":
             return [Vocab("many"), " commands are: \nhelp         to display this message\n"]

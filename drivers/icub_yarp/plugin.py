@@ -1,4 +1,4 @@
-"""The ``icub-yarp`` entry point: how ``ferhal.open_driver("icub-yarp", ...)`` and ``ferhal-drive icub-yarp`` open it."""
+"""The ``icub-yarp`` entry point: how ``ferhal.open_driver("icub-yarp")`` and ``ferhal-drive icub-yarp`` open it."""
 
 from __future__ import annotations
 

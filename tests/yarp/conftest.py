@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 
 import pytest
+
 from ferhal.firmware_mocks.icub_yarp import IcubYarpMock
 from ferhal.firmware_mocks.yarp_names import YarpNameServer
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import struct
 
 import pytest
-from ferhal.yarp import BottleError, Vocab, decode, encode, read_bottle, to_text
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from ferhal.yarp import BottleError, Vocab, decode, encode, read_bottle, to_text
 
 
 def h(text: str) -> bytes:
@@ -116,7 +117,8 @@ def test_text_form() -> None:
 
 
 items = st.recursive(
-    st.integers(-(2**63), 2**63 - 1) | st.floats(allow_nan=False) | st.text(max_size=20)
+    st.integers(-(2**63), 2**63 - 1) | st.floats(allow_nan=False)
+    | st.text(st.characters(blacklist_characters="\0"), max_size=20)  # a trailing NUL is YARP 2's terminator
     | st.binary(max_size=20) | st.text("abcdefghijklmnopqrstuvwxyz", min_size=1, max_size=4).map(Vocab),
     lambda children: st.lists(children, max_size=5), max_leaves=30)
 

@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable, Iterator
 
 import pytest
+
 from ferhal.firmware_mocks.icub_yarp import IcubYarpMock
 from ferhal.firmware_mocks.yarp_names import YarpNameServer
 from ferhal.yarp import Connection, NameServer, NameServerError, NoReply, Vocab, YarpError, connect, query, register

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
 from ferhal.errors import ConfigError
 from ferhal.yarp import NameServer, conf_path, find_server, namespace, parse_server
 

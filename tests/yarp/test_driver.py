@@ -16,14 +16,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+
+import ferhal
+from ferhal import Expression
 from ferhal.drivers.icub_yarp import IcubYarpDriver
 from ferhal.errors import ConfigError, DriverError
 from ferhal.firmware_mocks.icub_yarp import IcubYarpMock
 from ferhal.firmware_mocks.yarp_names import YarpNameServer
 from ferhal.protocol import ExpressionMessage, State, StatusMessage, now_us
-
-import ferhal
-from ferhal import Expression
 
 HAPPY = {"L": 0x02, "R": 0x02, "M": 0x0B, "S": 0x70}
 SAD_ON_HAPPY = {"L": 0x02, "R": 0x02, "M": 0x38, "S": 0x70}
