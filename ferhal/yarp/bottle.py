@@ -96,7 +96,10 @@ def _payload(tag: int, value: object, out: bytearray, depth: int) -> None:
     elif tag == FLOAT64:
         out += _F64.pack(value)  # type: ignore[arg-type]
     elif tag == STRING:
-        data = value.encode("utf-8")  # type: ignore[union-attr]
+        try:
+            data = value.encode("utf-8")  # type: ignore[union-attr]
+        except UnicodeEncodeError:
+            raise BottleError(f"string {value!r} cannot be sent: it is not valid Unicode (a lone surrogate)") from None
         out += _I32.pack(len(data)) + data
     elif tag == BLOB:
         out += _I32.pack(len(value)) + bytes(value)  # type: ignore[arg-type]

@@ -50,6 +50,7 @@ class Connection:
         self.timeout = float(timeout)
         self.contact: names.Contact | None = None
         self._sock: socket.socket | None = None
+        self._buf = bytearray()
         self._lock = threading.RLock()
         #: counters: connects (including reconnects), messages sent, name queries
         self.stats = {"connects": 0, "messages": 0, "queries": 0}
@@ -92,6 +93,7 @@ class Connection:
             sock = self._ensure()
             try:
                 sock.settimeout(self.timeout if timeout is None else timeout)
+                self._buf.clear()  # nothing is owed from before this call
                 sock.sendall(carrier.bottle_message(encode(bottle), reply=True))
                 self.stats["messages"] += 1
                 head = self._exact(sock, 2)
@@ -121,6 +123,7 @@ class Connection:
             sock = self._ensure()
             try:
                 sock.settimeout(self.timeout if timeout is None else timeout)
+                self._buf.clear()
                 sock.sendall(carrier.bottle_message(encode(bottle), reply=False))
                 self.stats["messages"] += 1
                 self._ack(sock, self._exact(sock, 2))
@@ -156,13 +159,18 @@ class Connection:
         return YarpError(f"YARP port {self.name}: connection lost during {what} ({exc})")
 
     def _exact(self, sock: socket.socket, n: int) -> bytes:
-        data = bytearray()
-        while len(data) < n:
-            chunk = sock.recv(min(n - len(data), 65536))
+        """Exactly ``n`` bytes, read in large chunks (bytes past a message wait in ``_buf`` for the next read)."""
+        buf = self._buf
+        while len(buf) < n:
+            chunk = sock.recv(65536)
             if not chunk:
-                raise ConnectionResetError(f"port closed the connection after {len(data)} of {n} bytes")
-            data += chunk
-        return bytes(data)
+                raise ConnectionResetError(f"port closed the connection after {len(buf)} of {n} bytes")
+            buf += chunk
+            if len(buf) > MAX_BOTTLE_BYTES + carrier.MAX_ACK_BYTES:
+                raise carrier.CarrierError(f"more than {len(buf)} unread bytes from the port")
+        out = bytes(buf[:n])
+        del buf[:n]
+        return out
 
     def _ack(self, sock: socket.socket, head: bytes) -> None:
         extra = carrier.check_yarp_frame(head + self._exact(sock, 6), "ack")
@@ -200,6 +208,7 @@ class Connection:
         return sock
 
     def _drop(self) -> None:
+        self._buf.clear()
         sock, self._sock = self._sock, None
         if sock is not None:
             try:

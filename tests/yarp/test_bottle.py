@@ -104,7 +104,7 @@ def test_stream_read_refuses_a_length_beyond_its_budget_before_reading() -> None
 
 
 def test_encode_refuses_what_has_no_bottle_type() -> None:
-    for bad in ([True], [None], [2**70], [{"a": 1}]):
+    for bad in ([True], [None], [2**70], [{"a": 1}], ["\ud800"]):
         with pytest.raises(BottleError):
             encode(bad)  # type: ignore[arg-type]
     with pytest.raises(BottleError, match="1 to 4 ASCII"):
@@ -118,7 +118,8 @@ def test_text_form() -> None:
 
 items = st.recursive(
     st.integers(-(2**63), 2**63 - 1) | st.floats(allow_nan=False)
-    | st.text(st.characters(blacklist_characters="\0"), max_size=20)  # a trailing NUL is YARP 2's terminator
+    # no NUL (a trailing one is YARP 2's terminator, dropped) and no lone surrogates (not UTF-8)
+    | st.text(st.characters(blacklist_characters="\0", blacklist_categories=("Cs",)), max_size=20)
     | st.binary(max_size=20) | st.text("abcdefghijklmnopqrstuvwxyz", min_size=1, max_size=4).map(Vocab),
     lambda children: st.lists(children, max_size=5), max_leaves=30)
 
