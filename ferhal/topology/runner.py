@@ -49,7 +49,7 @@ SCRIPT = {
     "driver": "ferhal-drive",
 }
 #: start order: what others depend on comes first
-ORDER = ("broker", "mock", "forward", "manager", "camera", "fer", "driver")
+ORDER = ("broker", "mock", "forward", "yarp-forward", "manager", "camera", "fer", "driver")
 #: stop order, in stages: what uses a service stops before the service
 STOP_STAGES = (("driver", "fer", "camera"), ("mock",), ("broker",))
 #: exit status of a usage or configuration error: never restarted (DECISIONS, "Processes, exits, waiting")
@@ -264,6 +264,11 @@ class NodeRunner:
                 if kind in ENTRY:
                     args = [str(_redacted(a)) if a.startswith("--broker=") else a for a in self._args(comp)]
                     lines.append(f"{comp.label}: {shell_join([SCRIPT[kind], *args])}")
+                elif kind == "yarp-forward":
+                    way = f"{comp['topic']} -> YARP {comp['port']}" if comp["direction"] == "to-yarp" else \
+                        f"YARP {comp['port']} -> {comp['topic']}"
+                    lines.append(escape(f"{comp.label}: {way}"
+                                        + (f" (name server {comp['yarp_server']})" if comp["yarp_server"] else "")))
                 elif kind == "forward":
                     to = _redacted(comp["broker"]) if comp["broker"] else ""
                     lines.append(escape(f"{comp.label}: {comp['from']} -> {', '.join(comp['to'])}"
@@ -334,6 +339,7 @@ class NodeRunner:
         self.bus = ferhal.connect(self.topology.broker, node=self.node.name, timeout=self.ready_timeout)
         self.bus.set_status(State.ONLINE, "starting")
         self._start_forwards()
+        self._start_yarp_forwards()
         self._start_managers()
         for kind in ("camera", "fer", "driver"):
             for comp in self.node.of_kind(kind):
@@ -355,6 +361,14 @@ class NodeRunner:
             fwd = Forward(self.bus, comp["from"], comp["to"], out_bus=out_bus, resize=comp["resize"],
                           encoding=comp["encoding"], quality=comp["quality"], max_rate=comp["max_rate"],
                           label=comp.label)
+            self.services.append(fwd.start())
+
+    def _start_yarp_forwards(self) -> None:
+        from .yarp_forward import YarpForward
+
+        for comp in self.node.of_kind("yarp-forward"):
+            fwd = YarpForward(self.bus, direction=comp["direction"], topic=comp["topic"], port=comp["port"],
+                              yarp_server=comp["yarp_server"], source=comp["source"], label=comp.label)
             self.services.append(fwd.start())
 
     def _start_managers(self) -> None:

@@ -186,3 +186,40 @@ def test_mock_name_server_against_yarp_name_query(real: RealYarp, tmp_path) -> N
             assert face.face == {"L": 0x02, "R": 0x02, "M": 0x0B, "S": 0x70}
         finally:
             face.close()
+
+
+def test_bridge_with_yarp_read_and_yarp_write(real: RealYarp, broker, closing) -> None:  # type: ignore[no-untyped-def]
+    from ferhal import Expression
+    from ferhal.protocol import ExpressionMessage, now_us
+    from ferhal.topology.yarp_forward import YarpForward
+
+    reader = real.tool("read", "/consumer/in")
+    real.wait_registered("/consumer/in")
+    bus = closing(ferhal.connect(broker.url, node="bridge-real"))
+    out = YarpForward(bus, direction="to-yarp", topic="ferhal/expressions/esr9", port="/consumer/in",
+                      yarp_server=real.address).start()
+    back = YarpForward(bus, direction="from-yarp", topic="ferhal/expressions/yarp", port="/ferhal/expressions:i",
+                       yarp_server=real.address).start()
+    try:
+        got: list = []
+        bus.subscribe("ferhal/expressions/yarp", lambda _t, m: got.append(m))
+        scores = (0.0, 0.75, 0.0, 0.25, 0.0, 0.0, 0.0, 0.0)
+        deadline = time.monotonic() + 20
+        seq = 0
+        while not read_lines(real, reader) and time.monotonic() < deadline:
+            bus.publish("ferhal/expressions/esr9", ExpressionMessage(category=Expression.HAPPY, confidence=0.75,
+                                                                     scores=scores, source="esr9", seq=seq,
+                                                                     stamp=now_us()))
+            seq += 1
+            time.sleep(0.1)
+        assert read_lines(real, reader)[0] == "hap 0.75 (0.0 0.75 0.0 0.25 0.0 0.0 0.0 0.0)"
+        w = real.run("write", "/ferhal/w3", "/ferhal/expressions:i",
+                     input="sad 0.5 (0.0 0.0 0.5 0.5 0.0 0.0 0.0 0.0)\n")
+        assert w.returncode == 0, w.stderr
+        poll(lambda: got, what="the bottle from yarp write on the bus")
+        assert (got[0].category, got[0].confidence, got[0].scores) == \
+            (Expression.SAD, 0.5, (0.0, 0.0, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0))
+    finally:
+        out.stop()
+        back.stop()
+        real.stop(reader)
