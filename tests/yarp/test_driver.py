@@ -205,3 +205,16 @@ def test_ferhal_drive_icub_yarp(broker, face: IcubYarpMock, server: str, tmp_pat
             proc.wait(timeout=5)
     assert proc.returncode == 0, (tmp_path / "drive.log").read_text()
     assert not face.quitting.is_set()
+
+
+def test_ferhal_drive_help_and_option_checks() -> None:
+    out = subprocess.run([sys.executable, "-m", "ferhal.drive", "icub-yarp", "--help"], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0
+    for flag in ("--port NAME", "--yarp-server HOST:PORT", "--mode emotions|raw", "--commands names|raw"):
+        assert flag in out.stdout
+    assert "--allow-port-scheme" not in out.stdout  # a YARP port name is not a serial URL (DECISIONS)
+    plugin = ferhal.drivers.load_plugin("icub-yarp")
+    assert plugin.check_options({"port": "/icub/face/emotions/in"})["port"] == "/icub/face/emotions/in"
+    with pytest.raises(ConfigError, match="no option 'baud'"):
+        plugin.check_options({"baud": 9600})
