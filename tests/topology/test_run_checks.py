@@ -41,7 +41,7 @@ def one_line_error(r: subprocess.CompletedProcess[str], *needles: str) -> str:
     ("text", "needles"),
     [
         # driver names against the installed entry points (icub and pepper, pyproject.toml)
-        (DRIVER.replace('"icub"', '"icubb"'), ["'icubb'", "icub, pepper"]),
+        (DRIVER.replace('"icub"', '"icubb"'), ["'icubb'", "icub, icub-yarp, pepper"]),
         # broker URLs: mqtt:// or mqtts:// only
         (DRIVER.replace("mqtt://127.0.0.1:1883", "http://x"), ["http://x", "mqtt"]),
         (DRIVER.replace("mqtt://127.0.0.1:1883", "mqtt://h:70000"), ["70000"]),
