@@ -50,7 +50,11 @@ class RealYarp:
         self.server = NameServer("127.0.0.1", self.port)
         self.server_proc = self.spawn(str(root / "bin" / "yarpserver"), "--ip", "127.0.0.1", "--socket",
                                       str(self.port), "--portdb", ":memory:", "--subdb", ":memory:")
-        self.wait_registered("/root")
+        try:
+            self.wait_registered("/root")
+        except BaseException:  # pytest.fail included: never leave yarpserver behind
+            self.close()
+            raise
 
     @property
     def address(self) -> str:
