@@ -117,3 +117,27 @@ def test_input_port_answers_nothing_to_an_rpc(names: YarpNameServer, server: str
             conn.rpc(["x"])
     finally:
         port.close()
+
+
+def test_mock_text_carrier(face: IcubYarpMock) -> None:
+    # docs/YARP.md "Text carrier": CONNACK name -> Welcome name; `d` then the bottle as a line -> [ok] + <ACK>
+    assert face.emotions_port is not None
+    with socket.create_connection(("127.0.0.1", face.emotions_port.port), timeout=5) as s:
+        s.sendall(b"CONNACK /telnet\n")
+        f = s.makefile("rb")
+        assert f.readline() == b"Welcome /telnet\r\n"
+        s.sendall(b"d\nset all hap\n")
+        assert f.readline() == b"[ok]\r\n"
+        assert f.readline() == b"<ACK>\r\n"
+        s.sendall(b"d\nset mou \"not an emotion\"\n")
+        assert f.readline() == b'[fail] "command not recognized"\r\n'
+    assert face.face == {"L": 0x02, "R": 0x02, "M": 0x0B, "S": 0x70}
+
+
+def test_mock_draws_the_face(face: IcubYarpMock, server: str, tmp_path: Path) -> None:
+    blank = face.render_text()
+    with connect("/icub/face/emotions/in", server) as conn:
+        conn.rpc(["set", "all", "ang"])
+    assert face.render_text() != blank
+    face.write_png(tmp_path / "face.png")
+    assert (tmp_path / "face.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
