@@ -18,10 +18,10 @@ from ferhal.drivers import Driver
 from ferhal.drivers.icub_face_serial.driver import Backoff
 from ferhal.drivers.icub_face_serial.emotions import EmotionTable, load_emotions
 from ferhal.drivers.icub_face_serial.mapping import FaceMapping, resolve_mapping
-from ferhal.errors import ConfigError, DriverError
+from ferhal.errors import ConfigError, DriverError, FerhalError
 from ferhal.protocol import State
 from ferhal.protocol.categories import Expression
-from ferhal.yarp import Connection, NameServer, Vocab, YarpError, check_port_name, to_text
+from ferhal.yarp import Connection, NameServer, Vocab, check_port_name, to_text
 from ferhal.yarp.conf import find_server, parse_server
 
 from .plan import Target, YarpFacePlan
@@ -76,7 +76,7 @@ class IcubYarpDriver(Driver):
                         name, self.plan.emotions.source, name)
         try:
             contact = self.conn.connect()
-        except (YarpError, ConfigError) as exc:
+        except FerhalError as exc:
             raise DriverError(f"{exc}") from exc
         self._set_status(ONLINE, self._online(contact.host, contact.port))
         self._worker = threading.Thread(target=self._run, name=f"icub-yarp {self.port}", daemon=True)
@@ -142,7 +142,7 @@ class IcubYarpDriver(Driver):
                     reply = None
                 else:
                     reply = self.conn.rpc(bottle)
-            except YarpError as exc:
+            except FerhalError as exc:  # YarpError, or NameServerError while reconnecting lazily
                 self._lose(str(exc))
                 return False
             self.stats["messages"] += 1
@@ -200,7 +200,7 @@ class IcubYarpDriver(Driver):
                 return
         try:
             contact = self.conn.connect()  # asks the name server again
-        except (YarpError, ConfigError) as exc:
+        except FerhalError as exc:  # YarpError, NameServerError (name server down), ConfigError
             with self._cond:
                 self._set_status(FAULT, f"YARP port {self.port} lost ({self._lost}); reconnect failed: {exc}")
             return

@@ -218,3 +218,23 @@ def test_ferhal_drive_help_and_option_checks() -> None:
     assert plugin.check_options({"port": "/icub/face/emotions/in"})["port"] == "/icub/face/emotions/in"
     with pytest.raises(ConfigError, match="no option 'baud'"):
         plugin.check_options({"baud": 9600})
+
+
+def test_name_server_down_then_back(names: YarpNameServer, face: IcubYarpMock, server: str,
+                                    closing: Callable) -> None:
+    d = open_driver(server, closing)
+    d.show("happy")
+    port = names.port
+    names.close()  # the name server goes away, and so does emotionInterface
+    face.vanish(unregister=False)
+    deadline = time.monotonic() + 10
+    while "reconnect failed" not in d.status[1] and time.monotonic() < deadline:
+        time.sleep(0.02)
+    state, detail = d.status
+    assert state == State.FAULT and "unreachable" in detail
+    d.show("anger")
+    again = closing(YarpNameServer(port=port).start())  # back on the same address
+    face.face.update({"L": None, "R": None, "M": None, "S": None})
+    face.restart()
+    assert face.wait_for(lambda m: m.face == {"L": 0x01, "R": 0x01, "M": 0x38, "S": 0x70}, 20), face.rpc_log
+    assert "query /icub/face/emotions/in" in again.requests
