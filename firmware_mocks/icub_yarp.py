@@ -351,7 +351,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--png-dir", type=Path, help="write face.png here after every change (default: none)")
     parser.add_argument("--text", action="store_true", help="print the face as text after every change")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every connection")
-    args = parser.parse_args(argv)
+    from ferhal.clihelp import finish  # --version and help defaults, as every ferhal command
+
+    args = finish(parser).parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
 

@@ -119,7 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=10000, help="TCP port, 0 = any free one (default 10000)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every registration")
-    args = parser.parse_args(argv)
+    from ferhal.clihelp import finish  # --version and help defaults, as every ferhal command
+
+    args = finish(parser).parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if not 0 <= args.port < 65536:

@@ -158,7 +158,7 @@ def test_restarted_module_gets_the_face_back(face: IcubYarpMock, server: str, cl
     face.rpc_log.clear()
     face.restart()  # back on another TCP port
     assert face.wait_for(lambda m: m.face == {"L": 0x01, "R": 0x01, "M": 0x38, "S": 0x70}, 20), face.rpc_log
-    # the whole wanted face: anger on L, R, M (HARDWARE.md §2) and the eyelids happy left
+    # the whole wanted face: anger on L, R, M (docs/HARDWARE.md §2) and the eyelids happy left
     assert face.rpc_log == ["set leb ang", "set reb ang", "set mou ang", "set eli hap"]
     deadline = time.monotonic() + 10
     while d.status[0] != State.ONLINE and time.monotonic() < deadline:
