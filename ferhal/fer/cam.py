@@ -22,6 +22,8 @@ from ferhal.bus.topics import check_topic
 from ferhal.protocol import Encoding, FrameMessage, State, next_seq, now_us
 from ferhal.protocol.messages import check_source
 
+from .images import DEFAULT_MAX_PIXELS, max_pixels_arg, set_opencv_budget
+
 log = logging.getLogger("ferhal.cam")
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp"}
@@ -177,6 +179,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="start files and folders again at the end")
     p.add_argument("--count", type=int, default=0, help="stop after this many frames (0 = no limit)")
     p.add_argument("--node", default=None, help="node name for ferhal/status/<node> (default cam-<camera>)")
+    p.add_argument(
+        "--max-pixels",
+        type=max_pixels_arg,
+        default=DEFAULT_MAX_PIXELS,
+        help="OpenCV refuses to decode images of more pixels (width x height) (default %(default)s)",
+    )
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
     return p
 
@@ -186,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     import ferhal
 
     args = build_parser().parse_args(argv)
+    set_opencv_budget(args.max_pixels)  # before cv2 is imported: OpenCV reads it once
     setup_logging(args)
     topic = args.topic or f"ferhal/frames/{args.camera}"
     stop = threading.Event()

@@ -21,6 +21,7 @@ from ferhal.bus.topics import check_pattern, check_topic
 from ferhal.protocol import Expression, ExpressionMessage, State, next_seq, now_us
 from ferhal.protocol.messages import check_source
 
+from .images import DEFAULT_MAX_PIXELS, max_pixels_arg, set_opencv_budget
 from .recognizer import FaceResult, Recognizer
 from .smoothing import ModeFilter
 
@@ -156,19 +157,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)",
     )
     p.add_argument("--status-interval", type=float, default=2.0, help="seconds between status updates")
+    p.add_argument(
+        "--max-pixels",
+        type=max_pixels_arg,
+        default=DEFAULT_MAX_PIXELS,
+        help="refuse frames of more pixels (width x height) before decoding (default %(default)s)",
+    )
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ferhal-fer``."""
+    args = build_parser().parse_args(argv)
+    set_opencv_budget(args.max_pixels)  # before cv2 is imported: OpenCV reads it once
     import cv2
 
     import ferhal
 
     from .detect import DetectorConfig
 
-    args = build_parser().parse_args(argv)
     setup_logging(args)
     source = args.source or args.output.rstrip("/").rsplit("/", 1)[-1]
     try:
@@ -181,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         recognizer = Recognizer.load(
             args.model, threads=args.threads, detector=DetectorConfig(detect_width=args.detect_width)
         )
+        recognizer.max_pixels = args.max_pixels
         node = FerNode(
             recognizer,
             source=source,

@@ -12,7 +12,7 @@ from ferhal.protocol.categories import Expression
 from .crop import prepare
 from .detect import Box, DetectorConfig, FaceDetector
 from .ensemble import category_matrix, decide
-from .images import to_image
+from .images import DEFAULT_MAX_PIXELS, to_image
 from .model import Model, load_model
 
 
@@ -49,6 +49,8 @@ class Recognizer:
         self.detector = detector or FaceDetector()
         self._matrix = category_matrix(model.info)
         self.times = StageTimes()
+        #: frames over this many pixels are refused before decoding (``--max-pixels``)
+        self.max_pixels = DEFAULT_MAX_PIXELS
 
     @classmethod
     def load(
@@ -60,7 +62,7 @@ class Recognizer:
     def __call__(self, image: Any) -> list[FaceResult]:
         """Faces in ``image`` (BGR array or FrameMessage), largest first; ImageError if it cannot be read."""
         t0 = time.perf_counter()
-        img = to_image(image)
+        img = to_image(image, self.max_pixels)
         grey = img.grey()
         t1 = time.perf_counter()
         boxes = self.detector(grey)
@@ -72,7 +74,7 @@ class Recognizer:
 
     def classify(self, image: Any, boxes: list[Box], grey: Any = None) -> list[FaceResult]:
         """Classify given face boxes in one batched model run."""
-        img = to_image(image)
+        img = to_image(image, self.max_pixels)
         if not boxes:
             return []
         if grey is None and self.model.info.color == "grey":

@@ -15,10 +15,10 @@ import time
 from collections import Counter
 from typing import Any
 
-import cv2
 import numpy as np
 
 from ferhal.errors import FerhalError
+from ferhal.fer.images import DEFAULT_MAX_PIXELS
 from ferhal.protocol import Encoding, FrameMessage, ProtocolError
 
 log = logging.getLogger(__name__)
@@ -28,13 +28,18 @@ REENCODINGS = (Encoding.JPEG, Encoding.PNG, Encoding.BGR8)
 
 
 def transform_frame(
-    msg: FrameMessage, size: tuple[int, int] | None, encoding: Encoding | None, quality: int = 85
+    msg: FrameMessage,
+    size: tuple[int, int] | None,
+    encoding: Encoding | None,
+    quality: int = 85,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
 ) -> FrameMessage:
     """Resize and/or re-encode a frame, keeping its source, seq and capture stamp.
 
     Decoding is the FER runner's (``ferhal.fer.images``), encoding the camera's
     (``ferhal.fer.cam.make_frame``); rgb8 and mono8 frames that must change come out as bgr8
-    unless another encoding is asked for.
+    unless another encoding is asked for. Frames over the pixel budget ``max_pixels`` are refused
+    (ImageError) before decoding.
     """
     target = encoding if encoding is not None else msg.encoding
     if (size is None or size == (msg.width, msg.height)) and target is msg.encoding:
@@ -47,7 +52,9 @@ def transform_frame(
             names = ", ".join(e.name.lower() for e in REENCODINGS)
             raise ProtocolError(f"a forward re-encodes frames as {names}, not {target.name.lower()}")
         target = Encoding.BGR8
-    image = from_frame(msg)
+    import cv2
+
+    image = from_frame(msg, max_pixels)
     px = image.pixels
     if image.order == "rgb":
         px = np.ascontiguousarray(px[:, :, ::-1])
@@ -90,6 +97,7 @@ class Forward:
         quality: int = 85,
         max_rate: float = 0.0,
         label: str = "forward",
+        max_pixels: int = DEFAULT_MAX_PIXELS,
     ) -> None:
         self.bus = bus
         self.out_bus = out_bus or bus
@@ -100,6 +108,7 @@ class Forward:
         self.quality = quality
         self.limit = RateLimit(max_rate)
         self.label = label
+        self.max_pixels = max_pixels
         self.stats: Counter[str] = Counter()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -148,7 +157,8 @@ class Forward:
                 self.stats["rate_dropped"] += 1
                 continue
             try:
-                out = transform_frame(msg, self.resize, self.encoding, self.quality)  # type: ignore[arg-type]
+                out = transform_frame(msg, self.resize, self.encoding, self.quality,  # type: ignore[arg-type]
+                                      self.max_pixels)
             except FerhalError as exc:  # undecodable, or not re-encodable: drop it, keep forwarding
                 self.stats["bad_frames"] += 1
                 log.warning("%s: dropped a frame from %s: %s", self.label, topic, exc)

@@ -78,11 +78,12 @@ def child_args(comp: Component, broker: str, node: str, quiet: bool) -> list[str
         args = [o["source"], "--broker", broker, "--camera", o["name"],
                 "--topic", o["topic"] or f"ferhal/frames/{o['name']}", "--fps", f"{o['fps']:g}",
                 "--size", size, "--encoding", o["format"], "--quality", str(o["quality"]),
-                "--node", _child_node(node, comp)]
+                "--node", _child_node(node, comp), "--max-pixels", str(o["max_pixels"])]
         return args + (["--loop"] if o["loop"] else []) + q
     if comp.kind == "fer":
         return ["--broker", broker, "--model", o["model"], "--input", o["input"], "--output", o["output"],
-                "--threads", str(o["threads"]), "--node", _child_node(node, comp)] + q
+                "--threads", str(o["threads"]), "--node", _child_node(node, comp),
+                "--max-pixels", str(o["max_pixels"])] + q
     if comp.kind == "driver":
         args = [o["driver"], "--broker", broker, "--node", _child_node(node, comp)]
         if o["topic"]:
@@ -216,16 +217,21 @@ class NodeRunner:
     def _start_forwards(self) -> None:
         import ferhal
 
+        from ferhal.fer.images import set_opencv_budget
+
+        forwards = self.node.of_kind("forward")
+        if forwards:  # OpenCV reads its limit once, at import: the largest budget of this process's forwards
+            set_opencv_budget(max(c["max_pixels"] for c in forwards))
         from .forward import Forward
 
-        for comp in self.node.of_kind("forward"):
+        for comp in forwards:
             out_bus = None
             if comp["broker"] and comp["broker"] != self.topology.broker:
                 out_bus = ferhal.connect(comp["broker"], timeout=self.ready_timeout)
                 self._extra_buses.append(out_bus)
             fwd = Forward(self.bus, comp["from"], comp["to"], out_bus=out_bus, resize=comp["resize"],
                           encoding=comp["encoding"], quality=comp["quality"], max_rate=comp["max_rate"],
-                          label=comp.label)
+                          label=comp.label, max_pixels=comp["max_pixels"])
             self.services.append(fwd.start())
 
     def _start_managers(self) -> None:
