@@ -130,7 +130,6 @@ def from_frame(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS) -> Image:
         claimed = header_size(data, enc)
         if claimed is None:
             raise ImageError(f"frame data: no {kind} frame header with the image size found; refused, not decoded")
-        check_budget(claimed[0], claimed[1], max_pixels, f"frame data ({kind} header)")
         if claimed != (w, h):
             raise ImageError(
                 f"frame data: decodes to {claimed[0]}x{claimed[1]} but width x height say {w}x{h} "

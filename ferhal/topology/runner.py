@@ -216,7 +216,6 @@ class NodeRunner:
 
     def _start_forwards(self) -> None:
         import ferhal
-
         from ferhal.fer.images import set_opencv_budget
 
         forwards = self.node.of_kind("forward")

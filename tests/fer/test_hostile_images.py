@@ -198,29 +198,33 @@ def test_opencv_gets_the_budget_before_it_is_imported():
 # --------------------------------------------------------------------------- memory of a real FER node
 
 _PEAK = r"""
-import json, resource, sys
+import json, sys
 from ferhal.fer.node import FerNode
 from ferhal.fer.recognizer import Recognizer
 from ferhal.protocol import FrameMessage, decode
 node = FerNode(Recognizer.load("default"))
-frames = [decode(bytes.fromhex(line)) for line in sys.stdin.read().split()]
-loaded = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+data, frames, pos = open(sys.argv[1], "rb").read(), [], 0
+while pos < len(data):  # 4-byte big-endian length, then an encoded FrameMessage
+    n = int.from_bytes(data[pos:pos + 4], "big")
+    frames.append(decode(data[pos + 4:pos + 4 + n]))
+    pos += 4 + n
+del data
 def status(key):
     with open("/proc/self/status") as f:
         return int(next(ln for ln in f if ln.startswith(key + ":")).split()[1])
-rss = status("VmRSS")
+# VmHWM, not ru_maxrss: after fork+exec, ru_maxrss still counts the parent's (pytest's) size
+loaded, rss = status("VmHWM"), status("VmRSS")
 with open("/proc/self/clear_refs", "w") as f:  # Linux: reset VmHWM, so the frames' own peak is seen
     f.write("5")
 for f in frames:
     node.process(f)
-print(json.dumps({"peak_kib": max(loaded, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss),
-                  "growth_kib": status("VmHWM") - rss,
+print(json.dumps({"peak_kib": max(loaded, status("VmHWM")), "growth_kib": status("VmHWM") - rss,
                   "errors": sum(node.errors.values()), "frames": node.frames}))
 """
 
 
 @pytest.mark.slow
-def test_ferhal_fer_stays_inside_its_memory_bound_when_fed_image_bombs():
+def test_ferhal_fer_stays_inside_its_memory_bound_when_fed_image_bombs(tmp_path):
     from ferhal.protocol import encode
 
     bombs = [
@@ -233,9 +237,10 @@ def test_ferhal_fer_stays_inside_its_memory_bound_when_fed_image_bombs():
     rng = np.random.default_rng(1)  # noise: the largest JPEG an 8 MP camera could send
     ok, honest = cv2.imencode(".jpg", rng.integers(0, 255, (2448, 3264, 3), dtype=np.uint8))
     assert ok and 2448 * 3264 <= DEFAULT_MAX_PIXELS
-    payload = "\n".join(encode(f).hex() for f in [*bombs, _frame(honest.tobytes(), 3264, 2448)])
-    out = subprocess.run([sys.executable, "-c", _PEAK], input=payload, capture_output=True, text=True,
-                         timeout=300)
+    wire = [encode(f) for f in [*bombs, _frame(honest.tobytes(), 3264, 2448)]]
+    (tmp_path / "frames.bin").write_bytes(b"".join(len(w).to_bytes(4, "big") + w for w in wire))
+    out = subprocess.run([sys.executable, "-c", _PEAK, str(tmp_path / "frames.bin")], capture_output=True,
+                         text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["frames"] == len(bombs) + 1 and result["errors"] == len(bombs)
