@@ -123,8 +123,11 @@ def from_frame(msg: Any, max_pixels: int = DEFAULT_MAX_PIXELS) -> Image:
         kind = _LABEL[enc]
         found = sniff(data)
         if found != kind:
-            what = f"a {found} image" if found else "not an image format ferhal knows"
-            raise ImageError(f"frame data: {len(data)} bytes are {what}, labelled {kind}; refused, not decoded")
+            what = f"a {found} image" if found else "no image format ferhal knows"
+            raise ImageError(
+                f"frame data: {len(data)} bytes do not decode as {kind}: they are {what} "
+                f"(labelled {kind}); refused, not decoded"
+            )
         # The header's size is checked before decoding: a few bytes can claim a huge image, and
         # OpenCV would allocate it (or raise cv2.error past its pixel limit).
         claimed = header_size(data, enc)
