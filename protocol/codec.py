@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 from . import cbor
-from .cbor import Reader, half, parse_item, uint
+from .cbor import Reader, half, parse_bounded, parse_item, skip_item, uint
 from .errors import ProtocolError
 from .messages import ExpressionMessage, FrameMessage, Kind, Message, StatusMessage
 
@@ -136,6 +136,11 @@ _REQUIRED: dict[Kind, tuple[tuple[int, str], ...]] = {
     kind: tuple((key, attr) for key, attr, _, req in fields if req) for kind, fields in FIELDS.items()
 }
 _KINDS = {1: Kind.EXPRESSION, 2: Kind.FRAME, 3: Kind.STATUS}
+#: keys some kind reads (the kind is known only once key 0 is read): their values are built, the
+#: values of every other key are checked and skipped (cbor.skip_item), never built
+_READ_KEYS = frozenset({0}) | frozenset(k for fields in FIELDS.values() for k, _, _, _ in fields)
+#: a field's array holds at most 8 items: a longer one is checked, not built (and then refused)
+_MAX_FIELD_ITEMS = 64
 
 
 def _map_argument(buf: Any, end: int, ai: int) -> tuple[int, int]:
@@ -151,7 +156,8 @@ _NEEDS_WIRE_CHECK = frozenset({"f", "f8", "u8", "u4"})
 def decode(data: bytes | bytearray | memoryview) -> Message:
     """Parse one protocol v1 message; anything the spec rejects raises ProtocolError.
 
-    Unknown keys are ignored; the image bytes of a frame are copied once, out of ``data``.
+    Unknown keys are ignored (their values checked, not built); the image bytes of a frame are
+    copied once, out of ``data``.
     """
     if type(data) is bytes:
         buf: Any = data
@@ -183,7 +189,10 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
             k, pos = parse_item(buf, pos, end, 1)
             if type(k) is not int or k < 0:
                 raise ProtocolError(f"map key {_short(k)}: keys must be unsigned integers")
-        v, pos = parse_item(buf, pos, end, 1)
+        if k in _READ_KEYS:
+            v, pos = parse_bounded(buf, pos, end, 1, _MAX_FIELD_ITEMS)
+        else:
+            v, pos = None, skip_item(buf, pos, end, 1)
         if k in m:
             raise ProtocolError(f"map at offset 0 has duplicate key {k!r}")
         m[k] = v
