@@ -27,6 +27,8 @@ from paho.mqtt.enums import CallbackAPIVersion, MQTTErrorCode
 from ferhal.errors import ConfigError
 from ferhal.protocol import ProtocolError, State, StatusMessage, decode, encode, now_us
 from ferhal.protocol.errors import FerhalError
+from ferhal.protocol.limits import DEFAULT_MAX_PIXELS, SMALL_MESSAGE_BYTES, max_frame_bytes, topic_limit
+from ferhal.protocol.messages import Kind
 
 from .queues import Latest, MessageStream
 from .topics import check_node, check_pattern, check_topic, matches, status_topic
@@ -51,6 +53,14 @@ _SEQ_MODULO = 2**32
 _ACK_MEMORY = 256
 #: log a repeated per-message problem this often, so a flood of bad input does not flood the log
 _LOG_FIRST, _LOG_EVERY = 10, 1000
+#: the topic -> subscriptions cache holds at most this many topics and this many topic bytes
+_CACHE_TOPICS, _CACHE_BYTES = 4096, 1 << 20
+#: topics longer than this are matched every time, never cached
+_CACHE_TOPIC_MAX = 1024
+#: incoming QoS 2 messages paho may hold while waiting for the broker's PUBREL
+_MAX_QOS2_PENDING = 64
+#: bytes read from the socket at once (paho asks for the whole rest of a packet)
+_RECV_CHUNK = 1 << 20
 
 
 def _guarded(method: Callable[..., None]) -> Callable[..., None]:
@@ -79,6 +89,8 @@ class BusStats:
     undecodable: int = 0
     handler_errors: int = 0
     dropped: int = 0
+    oversized: int = 0
+    qos_dropped: int = 0
     published: int = 0
     publish_failed: int = 0
     connects: int = 0
@@ -110,6 +122,48 @@ class Subscription:
         return f"Subscription({self.pattern!r}, raw={self.raw})"
 
 
+class _GuardedClient(mqtt.Client):
+    """paho's client with an incoming size limit and a QoS check (paho has neither).
+
+    A packet whose remaining length is over ``max_packet`` is read in 1 MiB pieces and thrown away
+    as it arrives (the connection stays up); a PUBLISH above the QoS ferhal subscribed with is
+    dropped before paho acknowledges or parks it. Both reach into paho 2.x's packet reader
+    (``_sock_recv``, ``_in_packet``, ``_handle_publish``); the Bus checks again in on_message.
+    """
+
+    max_packet: int = 1 << 28
+    on_refused: Callable[[str, int, bytes], None] | None = None
+    allowed_qos: Callable[[bytes], int] | None = None
+
+    def _sock_recv(self, bufsize: int) -> bytes:
+        pkt = self._in_packet
+        if not pkt["have_remaining"] or pkt["remaining_length"] <= self.max_packet:
+            return super()._sock_recv(min(bufsize, _RECV_CHUNK))
+        if not pkt.get("ferhal_refused"):
+            pkt["ferhal_refused"] = True
+            if self.on_refused is not None:
+                self.on_refused("oversized", pkt["remaining_length"], bytes((pkt["command"],)))
+        pkt["packet"] = bytearray()  # what was read of it so far: gone
+        data = super()._sock_recv(min(bufsize, _RECV_CHUNK))
+        if data and len(data) >= pkt["to_process"]:
+            # the last piece: paho now handles "an empty PINGRESP", which changes nothing
+            pkt["command"], pkt["remaining_length"] = 0xD0, 0
+        return data
+
+    def _handle_publish(self) -> MQTTErrorCode:
+        pkt = self._in_packet
+        qos = (pkt["command"] & 0x06) >> 1
+        if qos:
+            body = pkt["packet"]
+            topic = bytes(body[2 : 2 + int.from_bytes(body[0:2], "big")])
+            allowed = self.allowed_qos(topic) if self.allowed_qos is not None else 2
+            if qos > allowed or (qos == 2 and len(self._in_messages) >= _MAX_QOS2_PENDING):
+                if self.on_refused is not None:
+                    self.on_refused("qos", qos, topic)
+                return MQTTErrorCode.MQTT_ERR_SUCCESS  # not acknowledged, not parked, not delivered
+        return super()._handle_publish()
+
+
 class Bus:
     """A connection to an MQTT broker speaking protocol v1; make one with :func:`connect`."""
 
@@ -125,8 +179,13 @@ class Bus:
         reconnect_max: float = 30.0,
         queue_size: int = 1000,
         max_queued: int = 10_000,
+        max_pixels: int = DEFAULT_MAX_PIXELS,
     ) -> None:
         self.url = url
+        #: frames of more pixels are refused; every other topic's payloads are bounded by size
+        self.max_pixels = max_pixels
+        #: the largest payload accepted on any topic (a frame within the pixel budget)
+        self.max_payload = max_frame_bytes(max_pixels)
         self.node = check_node(node) if node is not None else None
         self.queue_size = queue_size
         self._keepalive = keepalive
@@ -149,8 +208,10 @@ class Bus:
         self._last_qos0: mqtt.MQTTMessageInfo | None = None
         #: topic -> the subscriptions it matches; cleared whenever the subscriptions change
         self._match_cache: dict[str, list[Subscription]] = {}
+        self._cache_bytes = 0
+        self._refusals = 0
 
-        self._client = mqtt.Client(
+        self._client = _GuardedClient(
             callback_api_version=CallbackAPIVersion.VERSION2,
             client_id=client_id or _client_id(self.node),
             clean_session=True,
@@ -177,6 +238,10 @@ class Bus:
         self._client.on_disconnect = self._on_disconnect
         self._client.on_message = self._on_message
         self._client.on_subscribe = self._on_subscribe
+        # a PUBLISH is 1 byte of type, up to 4 of length, a topic of up to 2 + 65535 bytes and a packet id
+        self._client.max_packet = self.max_payload + 2 + 65535 + 2
+        self._client.on_refused = self._on_refused
+        self._client.allowed_qos = self._allowed_qos
 
     # -- connection ------------------------------------------------------------------------
 
@@ -388,6 +453,7 @@ class Bus:
         with self._lock:
             self._subs.append(sub)
             self._match_cache.clear()
+            self._cache_bytes = 0
             wanted = self._patterns()[pattern]
         if not self._connected.is_set():
             return sub  # subscribed by on_connect when the connection comes (back)
@@ -402,6 +468,7 @@ class Bus:
             with self._lock:
                 self._subs.remove(sub)
                 self._match_cache.clear()
+                self._cache_bytes = 0
             raise BusError(f"broker {self.url} refused the subscription to {pattern!r}")
         return sub
 
@@ -412,6 +479,7 @@ class Bus:
                 return
             self._subs.remove(sub)
             self._match_cache.clear()
+            self._cache_bytes = 0
             still_used = any(s.pattern == sub.pattern for s in self._subs)
         if not still_used and not self._closed and self._connected.is_set():
             self._client.unsubscribe(sub.pattern)
@@ -480,18 +548,65 @@ class Bus:
 
     # -- receiving -------------------------------------------------------------------------
 
+    def _on_refused(self, why: str, value: int, what: bytes) -> None:
+        """Called by the paho reader for a packet over the size limit or a PUBLISH above our QoS."""
+        with self._lock:
+            self._counts["oversized" if why == "oversized" else "qos_dropped"] += 1
+            self._refusals += 1
+            n = self._refusals
+        if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
+            if why == "oversized":
+                log.warning("refused an incoming packet of %d bytes from %s (limit %d): read and dropped "
+                            "[%d refused so far]", value, self.url, self._client.max_packet, n)
+            else:
+                log.warning("dropped a QoS %d PUBLISH on %r from %s: above the QoS subscribed with "
+                            "[%d refused so far]", value, what[:80], self.url, n)
+
+    def _allowed_qos(self, topic: bytes) -> int:
+        """The highest QoS any subscription matching ``topic`` asked for (0 if it is not UTF-8)."""
+        try:
+            text = topic.decode("utf-8")
+        except UnicodeDecodeError:
+            return 0
+        with self._lock:
+            return max((s.qos for s in self._subs if matches(s.pattern, text)), default=0)
+
+    def _subs_for(self, topic: str) -> list[Subscription]:
+        """The subscriptions matching ``topic``, from a cache bounded in topics and bytes (caller holds the lock)."""
+        subs = self._match_cache.get(topic)
+        if subs is not None:
+            return subs
+        subs = [s for s in self._subs if matches(s.pattern, topic)]
+        if len(topic) <= _CACHE_TOPIC_MAX:
+            if len(self._match_cache) >= _CACHE_TOPICS or self._cache_bytes + len(topic) > _CACHE_BYTES:
+                self._match_cache.clear()
+                self._cache_bytes = 0
+            self._match_cache[topic] = subs
+            self._cache_bytes += len(topic)
+        return subs
+
     @_guarded
     def _on_message(self, client: mqtt.Client, userdata: Any, msg: mqtt.MQTTMessage) -> None:
-        topic = msg.topic
-        payload = bytes(msg.payload)
+        try:
+            topic = msg.topic
+        except UnicodeDecodeError:
+            self._undecodable(repr(msg._topic[:80]), len(msg.payload), "the topic is not valid UTF-8")
+            return
+        payload = msg.payload if type(msg.payload) is bytes else bytes(msg.payload)
         with self._lock:
             self._counts["received"] += 1
-            subs = self._match_cache.get(topic)
-            if subs is None:
-                if len(self._match_cache) >= 4096:
-                    self._match_cache.clear()
-                subs = self._match_cache[topic] = [s for s in self._subs if matches(s.pattern, topic)]
+            subs = self._subs_for(topic)
         if not subs:
+            return
+        limit = topic_limit(topic, self.max_pixels)
+        if len(payload) > limit:
+            with self._lock:
+                self._counts["oversized"] += 1
+                self._refusals += 1
+                n = self._refusals
+            if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
+                log.warning("dropped %d bytes on %r: over the topic's limit of %d bytes [%d refused so far]",
+                            len(payload), topic, limit, n)
             return
         decoded: Any = None
         if any(not s.raw for s in subs):
@@ -504,19 +619,24 @@ class Bus:
 
     def _decode(self, topic: str, payload: bytes) -> Any:
         try:
-            return decode(payload)
+            msg = decode(payload)
         except ProtocolError as exc:
             reason = str(exc)
         except Exception as exc:  # a decoder bug must not kill the network thread either
             reason = f"decoder failed: {type(exc).__name__}: {exc}"
+        else:
+            if msg.kind is Kind.FRAME or len(payload) <= SMALL_MESSAGE_BYTES:
+                return msg
+            reason = f"a {msg.kind.name.lower()} message may be at most {SMALL_MESSAGE_BYTES} bytes"
+        self._undecodable(repr(topic), len(payload), reason)
+        return None
+
+    def _undecodable(self, topic: str, size: int, reason: str) -> None:
         with self._lock:
             self._counts["undecodable"] += 1
             n = self._counts["undecodable"]
         if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
-            log.warning(
-                "undecodable payload (%d bytes) on %r: %s [%d so far]", len(payload), topic, reason, n
-            )
-        return None
+            log.warning("undecodable payload (%d bytes) on %s: %s [%d so far]", size, topic, reason, n)
 
     def _call(self, sub: Subscription, topic: str, message: Any) -> None:
         try:
@@ -601,12 +721,15 @@ def connect(
     reconnect_max: float = 30.0,
     queue_size: int = 1000,
     max_queued: int = 10_000,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
 ) -> Bus:
     """Connect to the broker at ``url`` and wait for its CONNACK (at most ``timeout`` seconds).
 
     ``node`` names this process on the bus: its status goes to ``ferhal/status/<node>`` (retained)
-    and its MQTT will is its own offline status. ConfigError for a bad URL or option, BusError when
-    the broker cannot be reached or refuses.
+    and its MQTT will is its own offline status. Incoming payloads are bounded: frames by the pixel
+    budget ``max_pixels`` (3 bytes a pixel plus 4 KiB), expressions and statuses by 4 KiB
+    (docs/PROTOCOL.md §4). ConfigError for a bad URL or option, BusError when the broker cannot be
+    reached or refuses.
     """
     if timeout <= 0:
         raise ConfigError(f"timeout {timeout!r} must be positive seconds")
@@ -618,6 +741,8 @@ def connect(
         raise ConfigError(f"queue_size {queue_size!r} must be at least 1")
     if max_queued < 1:
         raise ConfigError(f"max_queued {max_queued!r} must be at least 1 (QoS 1/2 publishes held by the client)")
+    if type(max_pixels) is not int or max_pixels < 1:
+        raise ConfigError(f"max_pixels {max_pixels!r} must be a whole number of pixels >= 1")
     if not 1 <= keepalive <= 65535:
         raise ConfigError(f"keepalive {keepalive!r} must be 1..65535 seconds")
     bus = Bus(
@@ -630,6 +755,7 @@ def connect(
         reconnect_max=reconnect_max,
         queue_size=queue_size,
         max_queued=max_queued,
+        max_pixels=max_pixels,
     )
     bus._start(timeout)
     return bus

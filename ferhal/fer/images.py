@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from ferhal.protocol.errors import ProtocolError
+from ferhal.protocol.limits import DEFAULT_MAX_PIXELS
 
 # protocol v1 frame encodings (PROTOCOL.md §1, key 22)
 JPEG, PNG, BGR8, RGB8, MONO8 = 0, 1, 2, 3, 4
@@ -18,9 +19,9 @@ _CHANNELS = {BGR8: 3, RGB8: 3, MONO8: 1}
 _ORDER = {BGR8: "bgr", RGB8: "rgb", MONO8: "grey"}
 _LABEL = {JPEG: "jpeg", PNG: "png"}
 
-#: the pixel budget (width × height) a frame may claim before anything is decoded: 8 MP, sized for
-#: cameras (4K UHD is 8.3 MP: send it resized); ``--max-pixels`` / topology ``max_pixels`` change it
-DEFAULT_MAX_PIXELS = 8_000_000
+# DEFAULT_MAX_PIXELS (ferhal.protocol.limits): the pixel budget (width × height) a frame may claim
+# before anything is decoded: 8 MP, sized for cameras (4K UHD is 8.3 MP: send it resized);
+# ``--max-pixels`` / topology ``max_pixels`` change it
 #: JPEG segments read while looking for the frame header: real files have a few dozen
 _MAX_JPEG_SEGMENTS = 1024
 _FILL = re.compile(rb"\xff+")

@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
             track=args.track,
             smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)),
         )
-        bus = ferhal.connect(args.broker, node=args.node)
+        bus = ferhal.connect(args.broker, node=args.node, max_pixels=args.max_pixels)
     except (FerhalError, OSError, ImportError) as exc:
         print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
         return 1
