@@ -11,10 +11,9 @@ from collections.abc import Callable
 from typing import Any
 from urllib.parse import urlsplit
 
-from ferhal.protocol.categories import Expression
-
 from ferhal.drivers import Driver
 from ferhal.errors import ConfigError, DriverError
+from ferhal.protocol.categories import Expression
 
 from .core import LedCall, LedConfig, LedPlanner
 
@@ -24,6 +23,9 @@ log = logging.getLogger("ferhal.drivers.pepper_leds")
 OFFLINE, ONLINE, FAULT = 0, 1, 2
 NAOQI_PORT = 9559
 SERVICE = "ALLeds"
+#: ALLeds calls awaiting an answer at most (NAOqi answers a fade when it ends); beyond, calls are
+#: dropped and counted, and the colour is sent again once the robot answers
+MAX_PENDING = 256
 
 
 def import_qi() -> Any:
@@ -129,6 +131,10 @@ class PepperLeds(Driver):
         #: counters: calls, call_errors, disconnects, reconnects, connect_failures
         self.stats: Counter[str] = Counter()
         self._stats_lock = threading.Lock()  # a leaf: nothing else is taken while it is held
+        #: calls sent and not yet answered: id -> monotonic time sent (guarded by _stats_lock)
+        self._pending: dict[int, float] = {}
+        self._next_id = 0
+        self._stalled = False  # calls were dropped: the colour must be sent again when answers come
         link = self._connect()  # raises: an unreachable robot or unknown groups fail the open
         with self._state_lock:
             self._link = link
@@ -172,6 +178,12 @@ class PepperLeds(Driver):
             return self._status
 
     @property
+    def pending(self) -> int:
+        """ALLeds calls sent and not answered yet (at most MAX_PENDING)."""
+        with self._stats_lock:
+            return len(self._pending)
+
+    @property
     def desired(self) -> int | None:
         """The colour 0x00RRGGBB the LEDs should show (None before the first show)."""
         with self._state_lock:
@@ -202,11 +214,13 @@ class PepperLeds(Driver):
         try:
             self._wait(session.connect(self.url, _async=True), f"cannot connect to NAOqi at {self.url}")
             leds = self._wait(session.service(SERVICE, _async=True), f"no {SERVICE} service at {self.url}")
-            groups = list(self._wait(leds.listGroups(_async=True), f"{SERVICE}.listGroups at {self.url}"))
+            groups = _group_names(
+                self._wait(leds.listGroups(_async=True), f"{SERVICE}.listGroups at {self.url}"), self.url
+            )
         except BaseException:
             _close_quietly(session)
             raise
-        unknown = [g for g in self.config.groups if g not in groups]
+        unknown = [g for g in self.config.groups if g not in groups]  # groups: checked strings
         if unknown:
             _close_quietly(session)
             raise ConfigError(
@@ -222,19 +236,83 @@ class PepperLeds(Driver):
         return link
 
     def _issue(self, link: _Link, calls: list[LedCall]) -> None:
-        """Send ``calls`` asynchronously; a failure is logged and counted, never raised."""
+        """Send ``calls`` asynchronously; a failure is logged and counted, never raised.
+
+        At most MAX_PENDING calls wait for an answer: a robot that stops answering gets no more
+        (they are dropped and counted), the status says so, and the colour is sent again later.
+        """
         for call in calls:
-            self._count("calls")
+            with self._stats_lock:
+                if len(self._pending) >= MAX_PENDING:
+                    self.stats["calls_dropped"] += 1
+                    dropped = True
+                else:
+                    dropped = False
+                    self.stats["calls"] += 1
+                    cid = self._next_id
+                    self._next_id += 1
+                    self._pending[cid] = time.monotonic()
+            if dropped:
+                self._on_stalled(link)
+                continue
             try:
                 future = getattr(link.leds, call.method)(*call.args, _async=True)
             except Exception as exc:
+                self._answered(cid)
                 self._on_call_error(link, call, str(exc))
                 continue
-            future.addCallback(link.hand(lambda f, call=call: self._on_done(link, call, f)))
+            future.addCallback(link.hand(lambda f, call=call, cid=cid: self._on_done(link, call, f, cid)))
 
-    def _on_done(self, link: _Link, call: LedCall, future: Any) -> None:
+    def _answered(self, cid: int) -> None:
+        with self._stats_lock:
+            self._pending.pop(cid, None)
+
+    def _on_done(self, link: _Link, call: LedCall, future: Any, cid: int = -1) -> None:
+        self._answered(cid)
         if future.hasError():
             self._on_call_error(link, call, _first_line(future.error()))
+
+    def _on_stalled(self, link: _Link) -> None:
+        """Calls are being dropped: say so (once) and forget what the LEDs show, to resend later."""
+        with self._state_lock:
+            self._planner.forget()
+            if self._stalled or not link.alive or self._closed.is_set():
+                return
+            self._stalled = True
+            self._status = (FAULT, f"{SERVICE} at {self.url} is not answering: {MAX_PENDING} calls waiting; "
+                                   "dropping LED commands")
+        log.warning("%s at %s is not answering: %d calls waiting; dropping LED commands", SERVICE, self.url,
+                    MAX_PENDING)
+
+    def _watch_answers(self) -> None:
+        """Background, every second: a fault when the oldest call waits too long; back online (and the
+        colour sent again) once every call is answered."""
+        now = time.monotonic()
+        with self._stats_lock:
+            oldest = min(self._pending.values(), default=None)
+            waiting = len(self._pending)
+        limit = self.timeout + self.config.fade
+        with self._state_lock:
+            link = self._link
+            if link is None or not link.alive or self._closed.is_set():
+                return
+            if oldest is not None and now - oldest > limit:
+                if self._status[0] == ONLINE:
+                    self._status = (FAULT, f"{SERVICE} at {self.url} is not answering: {waiting} calls waiting "
+                                           f"for more than {limit:g} s")
+                    log.warning("%s", self._status[1])
+                return
+            if self._status[0] != FAULT or waiting:
+                return
+            self._stalled = False
+            self._status = (ONLINE, f"{SERVICE} at {self.url} answers again")
+            desired = self._desired
+        log.info("%s at %s answers again; restoring colour", SERVICE, self.url)
+        if desired is not None:
+            with self._send_lock:
+                with self._state_lock:
+                    calls = self._planner.plan_colour(desired)
+                self._issue(link, calls)
 
     def _on_call_error(self, link: _Link, call: LedCall, reason: str) -> None:
         if self._closed.is_set() or not link.alive:
@@ -274,9 +352,11 @@ class PepperLeds(Driver):
                 return
             with self._state_lock:
                 link = self._link
-                if link is not None and link.alive:
-                    self._lost.clear()
-                    continue
+                alive = link is not None and link.alive
+            if alive:
+                self._lost.clear()
+                self._watch_answers()
+                continue
             self._lost.clear()
             if link is not None:
                 link.close()
@@ -303,12 +383,27 @@ class PepperLeds(Driver):
                         return
                     self._link = link
                     self._planner.forget()
+                    self._stalled = False
                     calls = self._planner.plan_colour(self._desired) if self._desired is not None else []
+                with self._stats_lock:
+                    self._pending.clear()  # the old session's calls: answered or not, they are gone
                     self._status = (ONLINE, f"reconnected to {self.url}")
                 self._count("reconnects")
                 log.info("reconnected to %s; restoring colour", self.url)
                 self._issue(link, calls)
             return
+
+
+def _group_names(value: Any, url: str) -> list[str]:
+    """listGroups' answer as a list of names; a DriverError when it is not a list of strings."""
+    if not isinstance(value, list | tuple) or not all(isinstance(g, str) for g in value):
+        shown = repr(value)
+        shown = shown if len(shown) <= 80 else shown[:77] + "..."
+        raise DriverError(
+            f"{SERVICE}.listGroups at {url} answered {shown}: expected a list of group names (strings); "
+            "is this a NAOqi robot?"
+        )
+    return list(value)
 
 
 def _first_line(text: Any) -> str:
