@@ -27,7 +27,13 @@ from paho.mqtt.enums import CallbackAPIVersion, MQTTErrorCode
 from ferhal.errors import ConfigError
 from ferhal.protocol import ProtocolError, State, StatusMessage, decode, encode, now_us
 from ferhal.protocol.errors import FerhalError
-from ferhal.protocol.limits import DEFAULT_MAX_PIXELS, SMALL_MESSAGE_BYTES, max_frame_bytes, topic_limit
+from ferhal.protocol.limits import (
+    DEFAULT_MAX_PIXELS,
+    SMALL_MESSAGE_BYTES,
+    SMALL_TOPICS,
+    max_frame_bytes,
+    topic_limit,
+)
 from ferhal.protocol.messages import Kind
 
 from .queues import Latest, MessageStream
@@ -238,8 +244,7 @@ class Bus:
         self._client.on_disconnect = self._on_disconnect
         self._client.on_message = self._on_message
         self._client.on_subscribe = self._on_subscribe
-        # a PUBLISH is 1 byte of type, up to 4 of length, a topic of up to 2 + 65535 bytes and a packet id
-        self._client.max_packet = self.max_payload + 2 + 65535 + 2
+        self._update_max_packet()
         self._client.on_refused = self._on_refused
         self._client.allowed_qos = self._allowed_qos
 
@@ -455,6 +460,7 @@ class Bus:
             self._match_cache.clear()
             self._cache_bytes = 0
             wanted = self._patterns()[pattern]
+        self._update_max_packet()
         if not self._connected.is_set():
             return sub  # subscribed by on_connect when the connection comes (back)
         rc, mid = self._client.subscribe(pattern, wanted)
@@ -469,6 +475,7 @@ class Bus:
                 self._subs.remove(sub)
                 self._match_cache.clear()
                 self._cache_bytes = 0
+            self._update_max_packet()
             raise BusError(f"broker {self.url} refused the subscription to {pattern!r}")
         return sub
 
@@ -481,6 +488,7 @@ class Bus:
             self._match_cache.clear()
             self._cache_bytes = 0
             still_used = any(s.pattern == sub.pattern for s in self._subs)
+        self._update_max_packet()
         if not still_used and not self._closed and self._connected.is_set():
             self._client.unsubscribe(sub.pattern)
 
@@ -547,6 +555,15 @@ class Bus:
             return self._acks.pop(mid)
 
     # -- receiving -------------------------------------------------------------------------
+
+    def _update_max_packet(self) -> None:
+        """The socket-level limit: a frame's size, or 4 KiB when every filter is an expression or status
+        topic (so ferhal-drive and ferhal-link never read more than that); the topic may add 64 KiB."""
+        with self._lock:
+            small = bool(self._subs) and all(s.pattern.startswith(SMALL_TOPICS) for s in self._subs)
+        payload = SMALL_MESSAGE_BYTES if small else self.max_payload
+        # a PUBLISH body: a topic of up to 2 + 65535 bytes, a packet id, the payload
+        self._client.max_packet = payload + 2 + 65535 + 2
 
     def _on_refused(self, why: str, value: int, what: bytes) -> None:
         """Called by the paho reader for a packet over the size limit or a PUBLISH above our QoS."""

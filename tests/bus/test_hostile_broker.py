@@ -45,6 +45,7 @@ class FakeBroker:
         self.conn: socket.socket | None = None
         self.subscribed = threading.Event()
         self.received: list[int] = []  # packet types the client sent
+        self.published: list[str] = []  # topics the client published on
         self._stop = False
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._thread.start()
@@ -93,6 +94,8 @@ class FakeBroker:
                             filters += 1
                         conn.sendall(bytes((0x90, 2 + filters)) + body[:2] + bytes((self.granted,)) * filters)
                         self.subscribed.set()
+                    elif kind == 3:  # PUBLISH from the client
+                        self.published.append(body[2 : 2 + int.from_bytes(body[:2], "big")].decode("utf-8", "replace"))
                     elif kind == 12:  # PINGREQ
                         conn.sendall(b"\xd0\x00")
                     elif kind == 14:  # DISCONNECT
@@ -277,3 +280,98 @@ def test_the_topic_cache_is_bounded_in_bytes(fake, closing):
         broker.send(publish_packet(b"ferhal/x/" + str(i).encode(), _expression(i)))
     _wait(lambda: len(got) == 5100, "5100 messages")
     assert len(bus._match_cache) <= 4096
+
+
+def test_a_client_of_expression_topics_only_refuses_big_packets_at_the_socket(fake, closing, caplog):
+    broker = fake()
+    caplog.set_level(logging.WARNING, logger="ferhal.bus")
+    bus, got = _subscribed(broker, closing, pattern="ferhal/expressions/esr9")
+    broker.send(publish_packet(b"ferhal/expressions/esr9", b"\0" * 100_000))  # a frame's size is allowed...
+    broker.send(publish_packet(b"ferhal/expressions/esr9", _expression(8)))
+    _wait(lambda: got, "the expression")
+    assert bus.stats.oversized == 1
+    # ...but not on a connection that subscribes to expressions only: never read into memory
+    assert any("refused an incoming packet of 100025 bytes" in r.getMessage() for r in caplog.records)
+
+
+# --------------------------------------------------------------------------- daemons under attack
+
+#: README "Memory bounds": peak RSS of each daemon under default settings, whatever the broker sends
+BOUNDS_MIB = {"ferhal-drive": 96, "ferhal-link": 64}
+
+
+def _peak_kib(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        return int(next(ln for ln in f if ln.startswith("VmHWM:")).split()[1])
+
+
+def _attack(broker: FakeBroker, topic: bytes) -> None:
+    """Everything issue 18 item 5 measured, sent to one subscriber."""
+    broker.send(publish_packet(topic, b"")[:1] + _remaining(250 * MIB + 2 + len(topic)) + len(topic).to_bytes(2, "big")
+                + topic)
+    chunk = b"\0" * MIB
+    for _ in range(250):
+        broker.send(chunk)
+    for mid in range(1, 3001):  # QoS 2, never a PUBREL
+        broker.send(publish_packet(topic, _expression(mid), qos=2, mid=mid))
+    for _ in range(2000):
+        broker.send(publish_packet(b"ferhal/\xff\xfe", _expression()))
+    for i in range(100):
+        broker.send(publish_packet(topic + b"/" + str(i).encode() + b"t" * 60_000, _expression(i)))
+
+
+def _run_daemon(name: str, args: list[str], tmp_path) -> subprocess.Popen:
+    log = open(tmp_path / f"{name}.log", "wb")
+    module = {"ferhal-drive": "ferhal.drive", "ferhal-link": "ferhal.link"}[name]
+    proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=log, stderr=subprocess.STDOUT)
+    log.close()
+    return proc
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=10)
+
+
+@pytest.mark.slow
+def test_ferhal_drive_stays_inside_its_memory_bound_against_a_hostile_broker(fake, tmp_path):
+    from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
+
+    broker = fake()
+    with NaoqiLedsMock(port=0) as mock:
+        mock.start()
+        proc = _run_daemon("ferhal-drive", ["pepper", "--broker", broker.url, "--url", mock.url, "--fade", "0"],
+                           tmp_path)
+        try:
+            assert broker.subscribed.wait(20), (tmp_path / "ferhal-drive.log").read_text()
+            _attack(broker, b"ferhal/expressions/pepper")
+            before = mock.call_count
+            broker.send(publish_packet(b"ferhal/expressions/pepper", encode(ExpressionMessage(
+                category=Expression.ANGER, source="x", seq=1))))
+            _wait(lambda: mock.call_count > before, "the expression after the attack reaching the robot")
+            peak = _peak_kib(proc.pid)
+            assert proc.poll() is None
+        finally:
+            _stop(proc)
+    assert peak / 1024 < BOUNDS_MIB["ferhal-drive"], f"{peak} KiB"
+
+
+@pytest.mark.slow
+def test_ferhal_link_stays_inside_its_memory_bound_against_a_hostile_broker(fake, tmp_path):
+    broker = fake()
+    proc = _run_daemon("ferhal-link", ["--serial", "loop://", "--name", "led1", "--broker", broker.url], tmp_path)
+    try:
+        assert broker.subscribed.wait(20), (tmp_path / "ferhal-link.log").read_text()
+        _attack(broker, b"ferhal/expressions/led1")
+        broker.send(publish_packet(b"ferhal/expressions/led1", _expression(77)))
+        # loop:// sends every frame back: the link publishes what "the device" said
+        _wait(lambda: "ferhal/devices/led1" in broker.published, "the expression after the attack echoed back")
+        peak = _peak_kib(proc.pid)
+        assert proc.poll() is None
+    finally:
+        _stop(proc)
+    assert peak / 1024 < BOUNDS_MIB["ferhal-link"], f"{peak} KiB"
