@@ -19,7 +19,7 @@ from ferhal.protocol import Encoding, FrameMessage
 
 #: README "Memory bounds": ferhal-fer with the default pixel budget (8 MP) stays under this peak RSS,
 #: and one frame (the largest the budget admits, or any refused one) adds at most FRAME_GROWTH_MIB
-FER_BOUND_MIB = 400
+FER_BOUND_MIB = 256
 FRAME_GROWTH_MIB = 64
 
 
