@@ -49,7 +49,11 @@ def _images(paths: list[Path], loop: bool) -> Iterator[np.ndarray]:
     while True:
         shown = 0
         for p in paths:
-            img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+            try:
+                img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+            except cv2.error:  # over OpenCV's pixel limit (--max-pixels), or a decoder's own refusal
+                log.warning("skipping %s: OpenCV refused it (more pixels than --max-pixels?)", p)
+                continue
             if img is None:
                 log.warning("skipping %s: not a readable image", p)
                 continue

@@ -246,3 +246,21 @@ def test_ferhal_fer_stays_inside_its_memory_bound_when_fed_image_bombs(tmp_path)
     assert result["frames"] == len(bombs) + 1 and result["errors"] == len(bombs)
     assert result["growth_kib"] / 1024 < FRAME_GROWTH_MIB, result
     assert result["peak_kib"] / 1024 < FER_BOUND_MIB, result
+
+
+def test_ferhal_cam_images_over_the_budget_are_refused_by_opencv(tmp_path):
+    path = tmp_path / "big.png"
+    assert cv2.imwrite(str(path), np.zeros((200, 200, 3), np.uint8))
+    code = (
+        "import sys\n"
+        "from ferhal.fer.images import set_opencv_budget\n"
+        "set_opencv_budget(int(sys.argv[2]))\n"
+        "from ferhal.fer.cam import open_source\n"
+        "print(len(list(open_source(sys.argv[1]))))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "OPENCV_IO_MAX_IMAGE_PIXELS"}
+    for budget, shown in ((200 * 200 - 1, "0"), (200 * 200, "1")):
+        out = subprocess.run([sys.executable, "-c", code, str(path), str(budget)], capture_output=True, text=True,
+                             env=env, timeout=60)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.split()[-1] == shown, (budget, out.stdout, out.stderr[-500:])
