@@ -216,6 +216,9 @@ class Bus:
         self._match_cache: dict[str, list[Subscription]] = {}
         self._cache_bytes = 0
         self._refusals = 0
+        #: SUBSCRIBE packet id -> its filters, and each filter's QoS as the broker granted it
+        self._sub_filters: OrderedDict[int, list[str]] = OrderedDict()
+        self._granted: dict[str, int] = {}
 
         self._client = _GuardedClient(
             callback_api_version=CallbackAPIVersion.VERSION2,
@@ -313,7 +316,8 @@ class Bus:
         if self._counts["connects"] > 1:
             log.info("reconnected to %s; resubscribing %d filter(s)", self.url, len(patterns))
         if patterns:
-            client.subscribe(list(patterns.items()))
+            rc, mid = client.subscribe(list(patterns.items()))
+            self._remember_filters(mid, list(patterns))
         if status is not None and self.node is not None:
             self._publish_status(*status)
         self._connack.set()
@@ -464,6 +468,7 @@ class Bus:
         if not self._connected.is_set():
             return sub  # subscribed by on_connect when the connection comes (back)
         rc, mid = self._client.subscribe(pattern, wanted)
+        self._remember_filters(mid, [pattern])
         if rc != MQTTErrorCode.MQTT_ERR_SUCCESS or mid is None or self._on_network_thread():
             return sub  # not connected after all, or called from a handler: on_connect / no wait
         codes = self._wait_ack(mid, timeout)
@@ -536,8 +541,23 @@ class Bus:
             wanted[s.pattern] = max(wanted.get(s.pattern, 0), s.qos)
         return wanted
 
+    def _remember_filters(self, mid: int | None, filters: list[str]) -> None:
+        """Which filters a SUBSCRIBE carried, so its SUBACK can say what QoS each was granted."""
+        if mid is None:
+            return
+        with self._lock:
+            self._sub_filters[mid] = filters
+            while len(self._sub_filters) > _ACK_MEMORY:
+                self._sub_filters.popitem(last=False)
+
     @_guarded
     def _on_subscribe(self, client: mqtt.Client, userdata: Any, mid: int, codes: Any, props: Any) -> None:
+        with self._lock:
+            filters = self._sub_filters.pop(mid, [])
+            for f, code in zip(filters, codes, strict=False):
+                value = getattr(code, "value", code)
+                if isinstance(value, int) and 0 <= value <= 2:
+                    self._granted[f] = value
         with self._ack_cond:
             self._acks[mid] = list(codes)
             while len(self._acks) > _ACK_MEMORY:
@@ -580,13 +600,17 @@ class Bus:
                             "[%d refused so far]", value, what[:80], self.url, n)
 
     def _allowed_qos(self, topic: bytes) -> int:
-        """The highest QoS any subscription matching ``topic`` asked for (0 if it is not UTF-8)."""
+        """The highest QoS granted to a subscription matching ``topic`` (what it asked for, until the
+        SUBACK says; 0 if the topic is not UTF-8)."""
         try:
             text = topic.decode("utf-8")
         except UnicodeDecodeError:
             return 0
         with self._lock:
-            return max((s.qos for s in self._subs if matches(s.pattern, text)), default=0)
+            return max(
+                (min(s.qos, self._granted.get(s.pattern, s.qos)) for s in self._subs if matches(s.pattern, text)),
+                default=0,
+            )
 
     def _subs_for(self, topic: str) -> list[Subscription]:
         """The subscriptions matching ``topic``, from a cache bounded in topics and bytes (caller holds the lock)."""

@@ -375,3 +375,13 @@ def test_ferhal_link_stays_inside_its_memory_bound_against_a_hostile_broker(fake
     finally:
         _stop(proc)
     assert peak / 1024 < BOUNDS_MIB["ferhal-link"], f"{peak} KiB"
+
+
+def test_a_publish_above_what_the_broker_granted_is_dropped(fake, closing):
+    broker = fake(granted=0)  # ferhal asks for QoS 1, the broker grants 0, then sends QoS 1 anyway
+    bus, got = _subscribed(broker, closing, qos=1)
+    _wait(lambda: bus._granted, "the SUBACK")
+    broker.send(publish_packet(b"ferhal/expressions/esr9", _expression(5), qos=1, mid=5))
+    broker.send(publish_packet(b"ferhal/expressions/esr9", _expression(6)))
+    _wait(lambda: got, "the QoS 0 message")
+    assert [m.seq for _, m in got] == [6] and bus.stats.qos_dropped == 1
