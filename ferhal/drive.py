@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from ferhal.bus import Bus, BusError, check_node, check_pattern, connect
 from ferhal.bus.cli import add_common_arguments, fail, setup_logging, stop_on_signals
+from ferhal.clihelp import finish
 from ferhal.drivers import Driver, DriverPlugin, available_drivers, load_plugin
 from ferhal.errors import ConfigError
 from ferhal.protocol import ExpressionMessage
@@ -131,7 +132,7 @@ def build_parser(plugin: type[DriverPlugin] | None = None) -> argparse.ArgumentP
     p.add_argument("--node", help="node name on the bus, for ferhal/status/<node> (default NAME-driver)")
     if plugin is not None:
         plugin.add_arguments(p)
-    return p
+    return finish(p)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -148,6 +149,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a broken entry point (e.g. the class it names does not exist)
         return fail(PROG, f"driver {pre.name!r} cannot be loaded: {type(exc).__name__}: {exc}")
     args = build_parser(plugin).parse_args(argv)
+    try:
+        plugin.check_args(args)  # what argparse cannot check alone (a port's scheme against the allow-list)
+    except ConfigError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 2
     setup_logging(args)
     topic = args.topic or plugin.default_topic
     node = args.node or f"{plugin.name}-driver"

@@ -110,15 +110,22 @@ class BusStats:
         return asdict(self)
 
 
+#: a handler subscribed with ``with_retain=True``: (topic, message, retained)
+RetainHandler = Callable[[str, Any, bool], None]
+
+
 class Subscription:
     """One handler on one topic filter; ``cancel()`` ends it (unsubscribing when it was the last)."""
 
-    def __init__(self, bus: Bus, pattern: str, handler: Handler, qos: int, raw: bool) -> None:
+    def __init__(
+        self, bus: Bus, pattern: str, handler: Handler | RetainHandler, qos: int, raw: bool, with_retain: bool = False
+    ) -> None:
         self.bus = bus
         self.pattern = pattern
         self.handler = handler
         self.qos = qos
         self.raw = raw
+        self.with_retain = with_retain
 
     def cancel(self) -> None:
         """Stop calling the handler; idempotent."""
@@ -444,12 +451,14 @@ class Bus:
     # -- subscribing -----------------------------------------------------------------------
 
     def subscribe(
-        self, pattern: str, handler: Handler, *, qos: int = 0, raw: bool = False, timeout: float = 5.0
+        self, pattern: str, handler: Handler | RetainHandler, *, qos: int = 0, raw: bool = False,
+        timeout: float = 5.0, with_retain: bool = False,
     ) -> Subscription:
         """Call ``handler(topic, message)`` for every message on ``pattern`` (on the network thread).
 
         Payloads are decoded with ``ferhal.protocol.decode``; undecodable ones are logged and
-        counted, never passed on. ``raw=True`` passes the payload bytes instead. Waits up to
+        counted, never passed on. ``raw=True`` passes the payload bytes instead; ``with_retain=True``
+        adds a third argument, the MQTT retain flag (True for a stored message sent on subscribing). Waits up to
         ``timeout`` seconds for the broker's SUBACK, so a message published after this returns
         is delivered.
         """
@@ -458,7 +467,7 @@ class Bus:
         check_pattern(pattern)
         if qos not in (0, 1, 2):
             raise ConfigError(f"qos {qos!r} is invalid: MQTT QoS is 0, 1 or 2")
-        sub = Subscription(self, pattern, handler, qos, raw)
+        sub = Subscription(self, pattern, handler, qos, raw, with_retain)
         with self._lock:
             self._subs.append(sub)
             self._match_cache.clear()
@@ -546,19 +555,24 @@ class Bus:
         if mid is None:
             return
         with self._lock:
+            if mid in self._acks:  # the SUBACK came first (paho's thread was quicker than this one)
+                self._grant(filters, self._acks[mid])
+                return
             self._sub_filters[mid] = filters
             while len(self._sub_filters) > _ACK_MEMORY:
                 self._sub_filters.popitem(last=False)
 
+    def _grant(self, filters: list[str], codes: list[Any]) -> None:
+        """Note the QoS a SUBACK granted each filter (caller holds the lock)."""
+        for f, code in zip(filters, codes, strict=False):
+            value = getattr(code, "value", code)
+            if isinstance(value, int) and 0 <= value <= 2:
+                self._granted[f] = value
+
     @_guarded
     def _on_subscribe(self, client: mqtt.Client, userdata: Any, mid: int, codes: Any, props: Any) -> None:
-        with self._lock:
-            filters = self._sub_filters.pop(mid, [])
-            for f, code in zip(filters, codes, strict=False):
-                value = getattr(code, "value", code)
-                if isinstance(value, int) and 0 <= value <= 2:
-                    self._granted[f] = value
-        with self._ack_cond:
+        with self._ack_cond:  # the bus lock: filters and acks change together
+            self._grant(self._sub_filters.pop(mid, []), list(codes))
             self._acks[mid] = list(codes)
             while len(self._acks) > _ACK_MEMORY:
                 self._acks.popitem(last=False)
@@ -654,9 +668,9 @@ class Bus:
             decoded = self._decode(topic, payload)
         for s in subs:
             if s.raw:
-                self._call(s, topic, payload)
+                self._call(s, topic, payload, msg.retain)
             elif decoded is not None:
-                self._call(s, topic, decoded)
+                self._call(s, topic, decoded, msg.retain)
 
     def _decode(self, topic: str, payload: bytes) -> Any:
         try:
@@ -679,9 +693,12 @@ class Bus:
         if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
             log.warning("undecodable payload (%d bytes) on %s: %s [%d so far]", size, topic, reason, n)
 
-    def _call(self, sub: Subscription, topic: str, message: Any) -> None:
+    def _call(self, sub: Subscription, topic: str, message: Any, retain: bool = False) -> None:
         try:
-            sub.handler(topic, message)
+            if sub.with_retain:
+                sub.handler(topic, message, bool(retain))  # type: ignore[call-arg]
+            else:
+                sub.handler(topic, message)  # type: ignore[call-arg]
         except Exception:
             with self._lock:
                 self._counts["handler_errors"] += 1

@@ -167,8 +167,7 @@ def test_topology_components_take_max_pixels_and_pass_it_on():
     cam, fer, fwd = node.of_kind("camera")[0], node.of_kind("fer")[0], node.of_kind("forward")[0]
     assert fwd["max_pixels"] == 3000
     cam_args, fer_args = child_args(cam, topo.broker, "a", False), child_args(fer, topo.broker, "a", False)
-    assert cam_args[cam_args.index("--max-pixels") + 1] == "1000"
-    assert fer_args[fer_args.index("--max-pixels") + 1] == "2000"
+    assert "--max-pixels=1000" in cam_args and "--max-pixels=2000" in fer_args
     default = parse_topology('[nodes.a]\n[[nodes.a.fer]]\n').node("a").of_kind("fer")[0]
     assert default["max_pixels"] == DEFAULT_MAX_PIXELS
 
