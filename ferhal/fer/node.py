@@ -23,6 +23,7 @@ from ferhal.protocol import Expression, ExpressionMessage, State, next_seq, now_
 from ferhal.protocol.messages import check_source
 
 from .detect import DETECTORS
+from .images import DEFAULT_MAX_PIXELS, max_pixels_arg, set_opencv_budget
 from .metadata import ModelInfo, never_outputs
 from .recognizer import Recognizer
 from .smoothing import ModeFilter
@@ -188,6 +189,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)",
     )
     p.add_argument(
+        "--max-pixels",
+        type=max_pixels_arg,
+        default=DEFAULT_MAX_PIXELS,
+        help="refuse frames of more pixels (width x height) before decoding (default %(default)s)",
+    )
+    p.add_argument(
         "--no-align",
         dest="align",
         action="store_false",
@@ -203,13 +210,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ferhal-fer``."""
+    args = build_parser().parse_args(argv)
+    set_opencv_budget(args.max_pixels)  # before cv2 is imported: OpenCV reads it once
     import cv2
 
     import ferhal
 
     from .detect import DetectorConfig
 
-    args = build_parser().parse_args(argv)
     setup_logging(args)
     source = args.source or args.output.rstrip("/").rsplit("/", 1)[-1]
     try:
@@ -221,6 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         cv2.setNumThreads(args.threads)
         detector = DetectorConfig(kind=args.detector, detect_width=args.detect_width)
         recognizer = Recognizer.load(args.model, threads=args.threads, detector=detector, align=args.align)
+        recognizer.max_pixels = args.max_pixels
         node = FerNode(
             recognizer,
             source=source,
@@ -228,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
             smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)),
             no_face_warning=args.no_face_warning,
         )
-        bus = ferhal.connect(args.broker, node=args.node)
+        bus = ferhal.connect(args.broker, node=args.node, max_pixels=args.max_pixels)
     except (FerhalError, OSError, ImportError) as exc:
         print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
         return 1

@@ -12,7 +12,7 @@ from ferhal.protocol.categories import Expression
 from .crop import eye_angle, prepare
 from .detect import Box, DetectorConfig, FaceDetector
 from .ensemble import category_matrix, decide
-from .images import Image, to_image
+from .images import DEFAULT_MAX_PIXELS, Image, to_image
 from .model import Model, load_model
 
 
@@ -52,6 +52,8 @@ class Recognizer:
         self.align = align
         self._matrix = category_matrix(model.info)
         self.times = StageTimes()
+        #: frames over this many pixels are refused before decoding (``--max-pixels``)
+        self.max_pixels = DEFAULT_MAX_PIXELS
 
     @classmethod
     def load(
@@ -68,7 +70,7 @@ class Recognizer:
     def __call__(self, image: Any) -> list[FaceResult]:
         """Faces in ``image`` (BGR array or FrameMessage), largest first; ImageError if it cannot be read."""
         t0 = time.perf_counter()
-        img = to_image(image)
+        img = to_image(image, self.max_pixels)
         grey = img.grey() if self.detector.wants == "grey" or self.model.info.color == "grey" else None
         t1 = time.perf_counter()
         found = self.detector.detect(_bgr(img) if self.detector.wants == "bgr" or grey is None else grey)
@@ -86,7 +88,7 @@ class Recognizer:
         self, image: Any, boxes: list[Box], grey: Any = None, angles: list[float] | None = None
     ) -> list[FaceResult]:
         """Classify given face boxes in one batched model run (``angles``: degrees to turn each crop upright)."""
-        img = to_image(image)
+        img = to_image(image, self.max_pixels)
         if not boxes:
             return []
         if grey is None and self.model.info.color == "grey":

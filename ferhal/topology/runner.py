@@ -88,12 +88,12 @@ def child_args(comp: Component, broker: str, node: str, quiet: bool,
         args = [f"--broker={broker}", f"--camera={o['name']}",
                 f"--topic={o['topic'] or 'ferhal/frames/' + o['name']}", f"--fps={o['fps']:g}",
                 f"--size={size}", f"--encoding={o['format']}", f"--quality={o['quality']}",
-                f"--node={_child_node(node, comp)}"]
+                f"--node={_child_node(node, comp)}", f"--max-pixels={o['max_pixels']}"]
         return args + (["--loop"] if o["loop"] else []) + q + ["--", o["source"]]
     if comp.kind == "fer":
         return [f"--broker={broker}", f"--model={o['model']}", f"--input={o['input']}", f"--output={o['output']}",
                 f"--threads={o['threads']}", f"--detector={o['detector']}", f"--track={o['track']}",
-                f"--node={_child_node(node, comp)}"] + q
+                f"--node={_child_node(node, comp)}", f"--max-pixels={o['max_pixels']}"] + q
     if comp.kind == "driver":
         plugin = driver_plugin(comp)
         args = [f"--broker={broker}", f"--node={_child_node(node, comp)}"]
@@ -351,17 +351,21 @@ class NodeRunner:
 
     def _start_forwards(self) -> None:
         import ferhal
+        from ferhal.fer.images import set_opencv_budget
 
+        forwards = self.node.of_kind("forward")
+        if forwards:  # OpenCV reads its limit once, at import: the largest budget of this process's forwards
+            set_opencv_budget(max(c["max_pixels"] for c in forwards))
         from .forward import Forward
 
-        for comp in self.node.of_kind("forward"):
+        for comp in forwards:
             out_bus = None
             if comp["broker"] and comp["broker"] != self.topology.broker:
                 out_bus = ferhal.connect(comp["broker"], timeout=self.ready_timeout)
                 self._extra_buses.append(out_bus)
             fwd = Forward(self.bus, comp["from"], comp["to"], out_bus=out_bus, resize=comp["resize"],
                           encoding=comp["encoding"], quality=comp["quality"], max_rate=comp["max_rate"],
-                          label=comp.label)
+                          label=comp.label, max_pixels=comp["max_pixels"])
             self.services.append(fwd.start())
 
     def _start_yarp_forwards(self) -> None:
