@@ -12,6 +12,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("ferhal.topology.cli", "start one node of a deployment described in a topology file"),
     "encode": ("ferhal.codec_cli", "build a protocol v1 message and print its bytes (hex, framed)"),
     "decode": ("ferhal.codec_cli", "decode protocol v1 bytes (hex, bare or framed) and print the message"),
+    "record": ("ferhal.record.cli", "record bus messages to an MCAP file (or --recover a damaged one)"),
+    "replay": ("ferhal.record.cli", "publish a recorded session again with its original timing"),
+    "info": ("ferhal.record.cli", "what a recorded session holds: duration, topics, counts, rates, gaps"),
+    "report": ("ferhal.record.cli", "draw a recorded session: expression timelines, latency, fps (PNG + HTML)"),
 }
 
 
