@@ -30,6 +30,9 @@ SKIP_ALLOW: list[tuple[str, str, str]] = [
      r"(puback-too-long|pingreq-with-body)",
      r"tolerates",
      "mosquitto tolerates these packets and the spec has no MUST-close for them: checked on ferhal only"),
+    (r"tests/record/test_live\.py::test_full_disk_is_a_clear_error",
+     r"cannot mount a tmpfs here",
+     "mounting needs root (CAP_SYS_ADMIN); test_file_size_limit_is_a_clear_error covers the same path with EFBIG"),
 ]
 ALLOW_ENV = "FERHAL_CI_ALLOW_SKIP"
 

@@ -129,6 +129,13 @@ def record_main(argv: list[str]) -> int:
 
     try:
         rec.connect()
+    except RecordError as exc:
+        writer.abandon()
+        for p in writer.paths:  # nothing was recorded: leave no empty file behind
+            p.unlink(missing_ok=True)
+        print(f"ferhal record: {exc}", file=sys.stderr)
+        return 1
+    try:
         if not args.quiet:
             print(f"ferhal record: recording {' '.join(topics)} from {url} to {writer.path}", file=sys.stderr)
         rec.run(stop, duration=args.duration, tick=None if args.quiet else tick, tick_every=args.status_every)

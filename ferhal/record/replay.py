@@ -100,8 +100,8 @@ class Replayer:
             rel = (e.log_time - t0) / 1e9
             if (self.start_s is not None and rel < self.start_s) or (self.end_s is not None and rel > self.end_s):
                 continue
-            p.first = e.log_time if p.first is None else p.first
-            p.last = e.log_time
+            p.first = e.log_time if p.first is None else min(p.first, e.log_time)
+            p.last = e.log_time if p.last is None else max(p.last, e.log_time)
             p.count += 1
         self._t0 = t0
         return p
@@ -137,10 +137,8 @@ class Replayer:
         for e in Reader(self.path).entries():
             if stop.is_set():
                 return
-            if e.retained or not self._wanted(e) or e.log_time < plan.first:
+            if e.retained or not self._wanted(e) or not plan.first <= e.log_time <= plan.last:
                 continue
-            if e.log_time > plan.last:
-                break
             due = wall0 + (e.log_time - plan.first) / 1e9 / self.rate
             while True:
                 now = self.clock()
