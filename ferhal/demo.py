@@ -39,7 +39,7 @@ NODES = ("pc-a", "s-1", "pc-icub", "pc-pepper", "pc-webcam")
 ROBOTS = ("icub", "pepper")
 PHOTOS = ("astronaut.png", "grace_hopper.jpg")
 #: what a run writes into OUT (and removes at its start, so runs never mix); logs go to OUT/logs/
-OUT_FILES = ("summary.json", "icub-*.png", "pepper-*.png", "pepper.png", ".*.tmp")
+OUT_FILES = ("summary.json", "icub-*.png", "pepper-*.png", "pepper.png", ".*.tmp", "session.mcap")
 #: seconds the camera has to deliver its first frame before the demo says it failed
 FIRST_FRAME_TIMEOUT = 45.0
 
@@ -306,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the camera's frame size (default 640x480, Pepper's; the model gets 320x240)")
     p.add_argument("--hold", type=float, default=3.0, help="seconds each bundled photo is shown (default 3)")
     p.add_argument("--no-table", action="store_true", help="print a line per second instead of a live table")
+    p.add_argument("--record", action="store_true",
+                   help="also record the whole bus to OUT/session.mcap (needs the record extra; default off)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging (default off)")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the summary (default off)")
     return p
@@ -524,6 +526,7 @@ def _run(args: argparse.Namespace, out: Path, logs: Path, work: Path, stop: thre
 
     broker = BrokerThread(args.port, logs / "broker.log")
     broker_port = broker.start()
+    recording = _start_recording(args, broker_port, out, broker)
     icub_mock = pepper_mock = None
     nodes: list[NodeProcess] = []
     bus = None
@@ -590,6 +593,8 @@ def _run(args: argparse.Namespace, out: Path, logs: Path, work: Path, stop: thre
             pepper_mock.stop()
         if icub_mock is not None:
             icub_mock.close()
+        if recording is not None:
+            say(recording.stop())
         broker.stop()
     summary = monitor.summary(elapsed)
     failed = None if stop.is_set() else _verdict(monitor, by_name, logs)
@@ -600,6 +605,23 @@ def _run(args: argparse.Namespace, out: Path, logs: Path, work: Path, stop: thre
         print(f"ferhal demo: {failed}", file=sys.stderr)
         return 1
     return 0
+
+
+def _start_recording(args: argparse.Namespace, port: int, out: Path, broker: Any) -> Any:
+    """``--record``: a recorder on the demo's broker writing OUT/session.mcap, or None."""
+    if not args.record:
+        return None
+    try:
+        from ferhal.record.recorder import BackgroundRecording, RecordError
+    except ImportError as exc:
+        broker.stop()
+        raise DemoFailed(f"--record needs the record extra ({exc.name} is missing): pip install 'ferhal[record]'",
+                         2) from None
+    try:
+        return BackgroundRecording(f"mqtt://127.0.0.1:{port}", out / "session.mcap").start()
+    except RecordError as exc:
+        broker.stop()
+        raise DemoFailed(f"--record: {exc}") from None
 
 
 def _label(e: Expression | None) -> str:

@@ -8,12 +8,14 @@ topic (the status line and the final line say so). Chunks are closed at least ev
 from __future__ import annotations
 
 import errno
+import os
 import queue
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TextIO
 
 import paho.mqtt.client as mqtt
@@ -182,3 +184,47 @@ def print_status(out: TextIO, line: str) -> None:
 
 
 __all__ = ["Recorder", "RecordError", "print_status", "status_line"]
+
+
+class BackgroundRecording:
+    """A recorder on its own thread (``ferhal demo --record``): start() connects, stop() closes the file."""
+
+    def __init__(self, url: str, path: str | os.PathLike[str], topics: list[str] | None = None) -> None:
+        from ferhal import __version__
+        from ferhal.bus.url import parse_url
+
+        self.path = Path(path)
+        self.path.unlink(missing_ok=True)  # a link planted under this name is removed, never followed
+        self.writer = SessionWriter(self.path, metadata={"broker": url, "topics": " ".join(topics or ["ferhal/#"]),
+                                                         "ferhal": __version__})
+        self.recorder = Recorder(parse_url(url), topics or ["ferhal/#"], self.writer)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: str | None = None
+
+    def start(self) -> BackgroundRecording:
+        try:
+            self.recorder.connect()
+        except RecordError:
+            self.writer.abandon()
+            raise
+        self._thread = threading.Thread(target=self._run, name="ferhal-record", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            self.recorder.run(self._stop)
+        except RecordError as exc:
+            self.error = str(exc)
+
+    def stop(self) -> str:
+        """Stop, close the file, and say what it holds (or what went wrong)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        if self.error:
+            return f"recording failed: {self.error}"
+        dropped = sum(self.recorder.counts.dropped.values())
+        tail = f", DROPPED {dropped}" if dropped else ", none dropped"
+        return f"session recorded in {self.path}: {self.writer.messages} messages{tail}"
