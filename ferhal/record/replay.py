@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -44,6 +45,41 @@ def restamp(data: bytes, shift_us: int) -> bytes:
     """A protocol message with ``stamp`` moved by ``shift_us`` (re-encoded: unknown keys are not kept)."""
     msg = decode(data)
     return encode(msg.replace(stamp=max(0, msg.stamp + shift_us)))
+
+
+def _prefetch(entries: Iterator[Entry], stop: threading.Event, depth: int = 64) -> Iterator[Entry]:
+    """Read (and inflate chunks) on a thread, ``depth`` entries ahead: file work stays off the publish schedule."""
+    q: queue.Queue[Entry | BaseException | None] = queue.Queue(maxsize=depth)
+
+    def fill() -> None:
+        try:
+            for e in entries:
+                while not stop.is_set():
+                    try:
+                        q.put(e, timeout=0.2)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(None)
+        except BaseException as exc:  # handed to the consumer, raised there
+            q.put(exc)
+
+    t = threading.Thread(target=fill, name="ferhal-replay-read", daemon=True)
+    t.start()
+    while True:
+        try:
+            item = q.get(timeout=0.2)
+        except queue.Empty:
+            if stop.is_set():
+                return
+            continue
+        if item is None:
+            return
+        if isinstance(item, BaseException):
+            raise item
+        yield item
 
 
 @dataclass
@@ -131,14 +167,18 @@ class Replayer:
     def _timed(self, plan: Plan, stop: threading.Event, total: float,
                progress: Callable[[float, float, int], None] | None, progress_every: float) -> None:
         assert plan.first is not None and plan.last is not None
-        wall0 = self.clock()
-        wall_ns0 = time.time_ns()
-        last_progress = wall0
-        for e in Reader(self.path).entries():
+        wall0 = last_progress = 0.0
+        wall_ns0 = 0
+        started = False
+        for e in _prefetch(Reader(self.path).entries(), stop):
             if stop.is_set():
                 return
             if e.retained or not self._wanted(e) or not plan.first <= e.log_time <= plan.last:
                 continue
+            if not started:  # the clock starts once the first message is in hand (opening and inflating take time)
+                wall0 = last_progress = self.clock()
+                wall_ns0 = time.time_ns()
+                started = True
             due = wall0 + (e.log_time - plan.first) / 1e9 / self.rate
             while True:
                 now = self.clock()
