@@ -96,11 +96,11 @@ def draw_timeline(s: Series) -> np.ndarray:
     h = TOP + LANE * max(len(lanes), 1) + 90
     img = np.full((h, W, 3), 255, np.uint8)
     _text(img, "expression timeline (colour = category)", 10, 22, 0.55)
-    for i, (name, pts) in enumerate(lanes):
+    for i, (name, lane) in enumerate(lanes):
         y = TOP + i * LANE
         _text(img, name[-34:], 8, y + LANE // 2 + 5, 0.4)
-        for j, (t, c) in enumerate(pts):
-            t_end = pts[j + 1][0] if j + 1 < len(pts) else s.duration
+        for j, (t, c) in enumerate(lane):
+            t_end = lane[j + 1][0] if j + 1 < len(lane) else s.duration
             cv2.rectangle(img, (_x(t, s.duration), y + 4), (max(_x(t_end, s.duration), _x(t, s.duration) + 1),
                           y + LANE - 4), COLOURS[c], -1)
     y = TOP + LANE * max(len(lanes), 1)

@@ -108,3 +108,20 @@ def test_bad_options() -> None:
         Replayer("f", lambda *a: None, rate=0)
     with pytest.raises(ConfigError, match="after"):
         Replayer("f", lambda *a: None, start=3, end=2)
+
+
+def test_loop_starts_again_until_stopped(session: Path) -> None:
+    clock = FakeClock()
+    stop = threading.Event()
+    sent: list[tuple[float, str]] = []
+
+    def publish(topic: str, data: bytes, retain: bool) -> None:
+        sent.append((round(clock.now - 100.0, 6), topic))
+        if len(sent) == 13:
+            stop.set()
+
+    Replayer(str(session), publish, clock=clock, sleep=clock.sleep, topics=["ferhal/expressions/#"]).run(
+        stop, loop=True)
+    # four expressions per pass (0, 0.5, 2.0, 3.5 s after the pass starts), the retained status not included
+    assert [t for _, t in sent] == ["ferhal/expressions/esr9"] * 13
+    assert [t for t, _ in sent[:9]] == [0.0, 0.5, 2.0, 3.5, 3.5, 4.0, 5.5, 7.0, 7.0]
