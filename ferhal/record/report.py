@@ -39,6 +39,8 @@ class Series:
     #: topic -> receive times (s), frames and expressions, for the rate plot
     times: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
     counts: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    #: FER source topic (its messages carry scores or votes) -> {frame seq: category}, for the confusion matrix
+    by_frame: dict[str, dict[int, int]] = field(default_factory=lambda: defaultdict(dict))
 
 
 def collect(path: str) -> Series:
@@ -58,6 +60,8 @@ def collect(path: str) -> Series:
             continue
         if isinstance(msg, ExpressionMessage):
             s.expressions[e.topic].append((t, int(msg.category), None if msg.raw is None else int(msg.raw)))
+            if msg.frame is not None and (msg.scores is not None or msg.votes is not None):
+                s.by_frame[e.topic][msg.frame] = int(msg.raw if msg.raw is not None else msg.category)
         elif not isinstance(msg, FrameMessage):
             continue
         s.latency_ms[e.topic].append((e.log_time - msg.stamp * 1000) / 1e6)
@@ -166,12 +170,53 @@ def draw_fps(s: Series) -> np.ndarray:
     return img
 
 
+def confusion(a: dict[int, int], b: dict[int, int]) -> list[list[int]]:
+    """8x8 counts: row = source a's category, column = source b's, over the frames both classified."""
+    m = [[0] * 8 for _ in range(8)]
+    for frame in a.keys() & b.keys():
+        m[a[frame]][b[frame]] += 1
+    return m
+
+
+def draw_confusion(m: list[list[int]], name_a: str, name_b: str) -> np.ndarray:
+    """The matrix as a grid of cells, darker for more frames, with the counts written in."""
+    cell, left, top = 60, 110, 70
+    img = np.full((top + 8 * cell + 60, left + 8 * cell + 20, 3), 255, np.uint8)
+    total = sum(map(sum, m))
+    agree = sum(m[i][i] for i in range(8))
+    _text(img, f"rows {name_a[-28:]}, columns {name_b[-28:]}: {agree}/{total} frames agree", 10, 22, 0.45)
+    peak = max(max(r) for r in m) or 1
+    for i in range(8):
+        _text(img, NAMES[i], 8, top + i * cell + cell // 2 + 5, 0.4)
+        _text(img, NAMES[i][:7], left + i * cell + 4, top - 8, 0.38)
+        for j in range(8):
+            shade = 255 - int(200 * m[i][j] / peak)
+            x, y = left + j * cell, top + i * cell
+            cv2.rectangle(img, (x, y), (x + cell - 2, y + cell - 2), (255, shade, shade), -1)
+            if m[i][j]:
+                _text(img, str(m[i][j]), x + 8, y + cell // 2 + 5, 0.45, (0, 0, 0) if shade > 120 else (255, 255, 255))
+    return img
+
+
 def write_report(path: str, out: str | os.PathLike[str]) -> Path:
     """Write timeline.png, latency.png, fps.png and index.html into ``out``; returns the index's path."""
     s = collect(path)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     pictures = {"timeline.png": draw_timeline(s), "latency.png": draw_latency(s), "fps.png": draw_fps(s)}
+    sources = sorted(t for t, v in s.by_frame.items() if v)[:4]
+    pairs = [(a, b) for i, a in enumerate(sources) for b in sources[i + 1:]]
+    confusions = ""
+    for k, (a, b) in enumerate(pairs, 1):
+        m = confusion(s.by_frame[a], s.by_frame[b])
+        total = sum(map(sum, m))
+        if not total:
+            continue
+        pictures[f"confusion-{k}.png"] = draw_confusion(m, a, b)
+        agree = 100.0 * sum(m[i][i] for i in range(8)) / total
+        confusions += (f"<p>{html.escape(a)} vs {html.escape(b)}: {total} frames classified by both, "
+                       f"{agree:.1f} % agree (per-frame categories).</p><img src=\"confusion-{k}.png\" "
+                       f"alt=\"confusion matrix\">")
     for name, img in pictures.items():
         if not cv2.imwrite(str(folder / name), img):
             raise OSError(0, f"OpenCV could not write {folder / name}")
@@ -186,6 +231,7 @@ def write_report(path: str, out: str | os.PathLike[str]) -> Path:
 <p>{s.duration:.1f} s, {sum(s.counts.values())} messages.</p>
 <h2>Expressions</h2><img src="timeline.png" alt="expression timeline">
 <table><tr><th>topic</th><th>expressions in order (changes only)</th></tr>{shown}</table>
+{"<h2>Two FER sources</h2>" + confusions if confusions else ""}
 <h2>Latency</h2><img src="latency.png" alt="latency histograms">
 <h2>Rates</h2><img src="fps.png" alt="messages per second">
 <h2>Topics</h2><table><tr><th>topic</th><th>messages</th></tr>{rows}</table>
