@@ -263,6 +263,9 @@ def info_main(argv: list[str]) -> int:
         print(f"ferhal info: {exc}", file=sys.stderr)
         return 1
     print(json.dumps(info, indent=2) if args.json else format_info(info))
+    if info["damage"]:
+        print(f"ferhal info: {args.file} is damaged or incomplete ({info['damage']})", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from .format import SessionError
 from .reader import Reader
 
 #: a pause longer than this between two messages of one topic is reported as a gap
@@ -11,8 +12,12 @@ GAP_S = 1.0
 
 
 def summarize(path: str, *, gap_s: float = GAP_S) -> dict[str, Any]:
-    """One pass over the file: per-topic counts, bytes, rates and gaps; the file's own facts."""
-    r = Reader(path)
+    """One pass over the file: per-topic counts, bytes, rates and gaps; the file's own facts.
+
+    A damaged file (a crashed recorder's) is summarized up to the damage; ``damage`` then says where.
+    Not MCAP at all is a SessionError.
+    """
+    r = Reader(path, lenient=True)
     topics: dict[str, dict[str, Any]] = {}
     first = last = None
     for e in r.entries():
@@ -33,6 +38,8 @@ def summarize(path: str, *, gap_s: float = GAP_S) -> dict[str, Any]:
             t["longest_gap_s"] = round(max(t["longest_gap_s"], gap), 3)
         t["last"] = e.log_time
     s = r.session
+    if s.header is None:
+        raise SessionError(s.error or f"{path}: no MCAP header")
     duration = (last - first) / 1e9 if first is not None and last is not None else 0.0
     for t in topics.values():
         span = (t.pop("last") - t.pop("first")) / 1e9
@@ -42,6 +49,7 @@ def summarize(path: str, *, gap_s: float = GAP_S) -> dict[str, Any]:
         "file": path,
         "file_bytes": s.size,
         "complete": s.complete,
+        "damage": s.error,
         "library": s.header.library if s.header else "",
         "profile": s.header.profile if s.header else "",
         "start_ns": first,
@@ -75,4 +83,6 @@ def format_info(info: dict[str, Any]) -> str:
     for name, t in info["topics"].items():
         lines.append(f"  {name:<{width}}  {t['messages']:>7} {t['bytes']:>11} {t['rate_hz']:>8.2f} "
                      f"{t['retained']:>8} {t['gaps']:>7} {t['longest_gap_s']:>10.3f}s  {t['encoding']}")
+    if info["damage"]:
+        lines.append(f"DAMAGED: {info['damage']}")
     return "\n".join(lines)

@@ -119,10 +119,14 @@ class Recorder:
         """Write until ``stop`` is set or ``duration`` passes, then drain the queue; RecordError on a disk error."""
         start = time.monotonic()
         last_flush = last_tick = start
+        done = False
         try:
             while True:
                 now = time.monotonic()
-                done = stop.is_set() or (duration is not None and now - start >= duration)
+                if not done and (stop.is_set() or (duration is not None and now - start >= duration)):
+                    done = True  # stop receiving first, so the drain below ends even under a steady stream
+                    self._client.disconnect()
+                    self._client.loop_stop()
                 try:
                     item = self._queue.get(timeout=0.05) if not done else self._queue.get_nowait()
                 except queue.Empty:

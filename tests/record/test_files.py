@@ -262,6 +262,21 @@ def test_info_on_a_bad_file_is_one_line(tmp_path: Path) -> None:
     assert r.returncode == 1 and "cannot open" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_info_on_a_crashed_recording_says_what_it_holds(tmp_path: Path) -> None:
+    f = tmp_path / "s.mcap"
+    make_file(f)
+    data = f.read_bytes()
+    chunk_ends = [off + 9 + n for off, op, n in _records_at(f) if op == 0x06]
+    f.write_bytes(data[: chunk_ends[1] + 40])  # two whole chunks, then a cut
+    whole = sum(1 for _ in Reader(tmp_path / "s.mcap", lenient=True).entries())
+    r = subprocess.run([FERHAL, "info", str(f), "--json"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "is damaged or incomplete" in r.stderr and "Traceback" not in r.stderr
+    import json
+
+    info = json.loads(r.stdout)
+    assert not info["complete"] and info["messages"] == whole > 0 and "truncated" in info["damage"]
+
+
 def test_data_section_crc_is_checked(tmp_path: Path) -> None:
     f = tmp_path / "s.mcap"
     make_file(f, "none")
