@@ -38,6 +38,7 @@ class Counts:
 
     received: Counter[str] = field(default_factory=Counter)
     dropped: Counter[str] = field(default_factory=Counter)
+    disconnects: int = 0  # times the broker connection was lost (paho reconnects and resubscribes)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -65,6 +66,8 @@ class Recorder:
         self._client.on_connect = self._on_connect
         self._client.on_subscribe = self._on_subscribe
         self._client.on_message = self._on_message
+        self._client.on_disconnect = self._on_disconnect
+        self._closing = False
 
     # -- network thread ----------------------------------------------------------------------
 
@@ -74,6 +77,11 @@ class Recorder:
             self._subscribed.set()
             return
         client.subscribe([(t, 1) for t in self.topics])
+
+    def _on_disconnect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any, props: Any) -> None:
+        if not self._closing:
+            with self.counts.lock:
+                self.counts.disconnects += 1
 
     def _on_subscribe(self, client: mqtt.Client, userdata: Any, mid: int, codes: Any, props: Any) -> None:
         bad = [t for t, c in zip(self.topics, codes, strict=False) if c.is_failure]
@@ -125,6 +133,7 @@ class Recorder:
                 now = time.monotonic()
                 if not done and (stop.is_set() or (duration is not None and now - start >= duration)):
                     done = True  # stop receiving first, so the drain below ends even under a steady stream
+                    self._closing = True
                     self._client.disconnect()
                     self._client.loop_stop()
                 try:
@@ -152,6 +161,7 @@ class Recorder:
             self.writer.close({"dropped": str(sum(dropped.values())),
                                **{f"dropped:{t}": str(n) for t, n in sorted(dropped.items())}})
         except OSError as exc:
+            self._closing = True
             self._client.disconnect()
             self._client.loop_stop()
             self.writer.abandon()
@@ -168,12 +178,15 @@ def status_line(counts: Counts, writer: SessionWriter, elapsed: float, prev: Cou
     with counts.lock:
         received = Counter(counts.received)
         dropped = sum(counts.dropped.values())
+        lost = counts.disconnects
     rates = sorted(((t, (received[t] - prev.get(t, 0)) / max(dt, 1e-6)) for t in received), key=lambda x: -x[1])
     shown = ", ".join(f"{t} {r:.1f}/s" for t, r in rates[:4])
     more = f", +{len(rates) - 4} more" if len(rates) > 4 else ""
     prev.clear()
     prev.update(received)
     drop = f"{dropped} DROPPED" if dropped else "0 dropped"
+    if lost:
+        drop += f", broker connection lost {lost}x (reconnecting)"
     return (f"record {elapsed:6.1f} s: {writer.messages} msgs, {writer.payload_bytes / 1e6:.2f} MB, {drop}"
             f" | {shown}{more}")
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+import re
 import resource
 import signal
 import subprocess
@@ -181,3 +182,27 @@ def test_usage_and_broker_errors(run_ferhal, free_port, tmp_path: Path) -> None:
     assert r.returncode == 2 and "cannot open" in r.stderr
     r = run_ferhal("replay", str(tmp_path / "missing.mcap"), "--remap", "x")
     assert r.returncode == 2 and "FROM=TO" in r.stderr
+
+
+@pytest.mark.parametrize("broker", ["ferhal"], indirect=True)
+def test_recorder_rides_out_a_broker_restart(broker, recorder, tmp_path: Path, wait_for) -> None:
+    out = tmp_path / "r.mcap"
+    rec = recorder(out, broker.url, "--flush-interval", "0.2", "--status-every", "0.5")
+    first = encode(ExpressionMessage(source="esr9", seq=1, category=1))
+    second = encode(ExpressionMessage(source="esr9", seq=2, category=2))
+    _publish(broker.url, [("ferhal/expressions/esr9", first)])
+    broker.kill()
+    broker.start()  # same port
+    wait_for(lambda: "broker connection lost 1x" in rec.stderr(), 15, "the recorder to say it lost the broker")
+    time.sleep(3.0)  # paho reconnects (1 s, then backing off) and subscribes again
+
+    def recorded_second() -> bool:
+        _publish(broker.url, [("ferhal/expressions/esr9", second)])
+        time.sleep(0.5)
+        counts = re.findall(r"(\d+) msgs", rec.stderr())
+        return bool(counts) and int(counts[-1]) >= 2
+
+    wait_for(recorded_second, 20, "a message after the restart to be recorded")
+    assert rec.stop() == 0, rec.stderr()
+    datas = [e.data for e in read_session(out)[1]]
+    assert datas[0] == first and second in datas[1:]
