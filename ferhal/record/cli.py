@@ -11,6 +11,7 @@ import time
 from collections import Counter
 from typing import Any
 
+from ferhal.clihelp import finish
 from ferhal.errors import ConfigError
 
 from .format import SessionError
@@ -71,7 +72,7 @@ def record_parser() -> argparse.ArgumentParser:
     p.add_argument("--recover", metavar="FILE",
                    help="instead of recording: rewrite a damaged recording's whole chunks as a complete file "
                         "(-o, default FILE.recovered.mcap)")
-    return p
+    return finish(p)
 
 
 def record_main(argv: list[str]) -> int:
@@ -191,7 +192,7 @@ def replay_parser() -> argparse.ArgumentParser:
     p.add_argument("--restamp", action="store_true",
                    help="move each message's stamp to the replay's clock, keeping its age (default keep stamps)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines (default off)")
-    return p
+    return finish(p)
 
 
 def replay_main(argv: list[str]) -> int:
@@ -254,7 +255,7 @@ def info_main(argv: list[str]) -> int:
     p = _Parser(prog="ferhal info", description="Say what a recorded session holds.")
     p.add_argument("file", metavar="FILE", help="the MCAP file")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table (default off)")
-    args = p.parse_args(argv)
+    args = finish(p).parse_args(argv)
     from .info import format_info, summarize
 
     try:
@@ -275,7 +276,7 @@ def report_main(argv: list[str]) -> int:
     p = _Parser(prog="ferhal report", description="Draw a session: expression timelines, latency, fps (PNG + HTML).")
     p.add_argument("file", metavar="FILE", help="the MCAP file")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the pictures and index.html")
-    args = p.parse_args(argv)
+    args = finish(p).parse_args(argv)
     from .report import write_report
 
     try:
