@@ -18,6 +18,7 @@ from ferhal.drivers import Driver, DriverPlugin, available_drivers, load_plugin
 from ferhal.errors import ConfigError
 from ferhal.protocol import ExpressionMessage
 from ferhal.protocol.errors import FerhalError
+from ferhal.shown import ShownPublisher, robot_name
 
 PROG = "ferhal-drive"
 log = logging.getLogger("ferhal.drive")
@@ -55,6 +56,7 @@ def run_driver_node(
     *,
     poll: float = STATUS_POLL,
     queue_size: int = QUEUE_SIZE,
+    shown: ShownPublisher | None = None,
 ) -> NodeStats:
     """Show every expression arriving on ``topic`` until ``stop_event`` is set; publish status changes.
 
@@ -94,6 +96,8 @@ def run_driver_node(
                     try:
                         driver.show(message.category)
                         stats.shown += 1
+                        if shown is not None:  # what the robot shows now, retained (ferhal/shown/<robot>)
+                            shown.publish(message, driver)
                     except Exception as exc:
                         stats.errors += 1
                         log.error("driver failed to show %s: %s: %s", message.category.name.lower(),
@@ -169,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
             return fail(PROG, f"cannot open driver {plugin.name!r}: {exc}")
         with driver, stop_on_signals() as stop:
             log.info("%s: showing expressions from %r on %s as node %r", plugin.name, topic, bus.url, node)
-            stats = run_driver_node(driver, bus, topic, stop)
+            shown = ShownPublisher(bus, robot_name(topic, plugin.name))
+            stats = run_driver_node(driver, bus, topic, stop, shown=shown)
         log.info("stopped: %d shown, %d skipped, %d driver errors", stats.shown, stats.skipped, stats.errors)
     return 0
 

@@ -14,7 +14,8 @@ from .errors import ProtocolError
 from .messages import ExpressionMessage, FrameMessage, Kind, Message, StatusMessage
 
 # wire types: u = uint, f = real (float16 on the wire), t = tstr, b = bstr,
-#             u8/u4 = array of 8/4 uints, f8 = array of 8 reals
+#             u8/u4 = array of 8/4 uints, f8 = array of 8 reals,
+#             ta = array of tstr, mc = map of tstr to uint
 _COMMON = ((1, "seq", "u", True), (2, "stamp", "u", True), (3, "source", "t", True))
 
 FIELDS: dict[Kind, tuple[tuple[int, str, str, bool], ...]] = {
@@ -29,6 +30,10 @@ FIELDS: dict[Kind, tuple[tuple[int, str, str, bool], ...]] = {
         (16, "face", "u4", False),
         (17, "frame", "u", False),
         (18, "raw", "u", False),
+        # what a robot shows (ferhal/shown/<robot>, PROTOCOL.md §1): optional, ignored by older decoders
+        (19, "commands", "ta", False),
+        (24, "colours", "mc", False),
+        (25, "shown_at", "u", False),
     ),
     Kind.FRAME: _COMMON
     + (
@@ -54,6 +59,8 @@ _TYPE_NAMES = {
     "u8": "an array of 8 unsigned integers",
     "u4": "an array of 4 unsigned integers",
     "f8": "an array of 8 floats",
+    "ta": "an array of text strings",
+    "mc": "a map of text strings to unsigned integers",
 }
 
 _KEY_BYTES = [uint(k) for k in range(32)]
@@ -90,6 +97,12 @@ def encode(msg: Message) -> bytes:
         elif wt == "f8":
             parts.append(_ARRAY8)
             parts.extend(half(x) for x in v)
+        elif wt == "ta":
+            parts.append(cbor.head(4, len(v)))
+            parts.extend(cbor.tstr(x) for x in v)
+        elif wt == "mc":  # deterministic order: by the encoded keys' bytes (RFC 8949 §4.2.1)
+            parts.append(cbor.head(5, len(v)))
+            parts.extend(k + uint(c) for k, c in sorted((cbor.tstr(name), c) for name, c in v))
         else:  # u8 / u4
             parts.append(_ARRAY8 if wt == "u8" else _ARRAY4)
             parts.extend(uint(x) for x in v)
@@ -109,6 +122,10 @@ def _check_wire(key: int, attr: str, wt: str, v: Any) -> Any:
         ok = type(v) is str
     elif wt == "b":
         ok = type(v) is bytes
+    elif wt == "ta":
+        ok = type(v) is list and all(type(x) is str for x in v)
+    elif wt == "mc":
+        ok = type(v) is dict and all(type(k) is str and type(c) is int and c >= 0 for k, c in v.items())
     else:
         want = 4 if wt == "u4" else 8
         if type(v) is not list:
@@ -145,7 +162,7 @@ def _map_argument(buf: Any, end: int, ai: int) -> tuple[int, int]:
     return _argument(buf, 1, end, ai, 5)
 
 
-_NEEDS_WIRE_CHECK = frozenset({"f", "f8", "u8", "u4"})
+_NEEDS_WIRE_CHECK = frozenset({"f", "f8", "u8", "u4", "ta", "mc"})
 
 
 def decode(data: bytes | bytearray | memoryview) -> Message:

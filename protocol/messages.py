@@ -10,7 +10,7 @@ import dataclasses
 import math
 import re
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
 from numbers import Real
@@ -23,6 +23,11 @@ from .errors import ProtocolError
 SEQ_LIMIT = 1 << 32
 MAX_DIMENSION = 16384
 MAX_DETAIL_BYTES = 256
+#: "what a robot shows" (keys 19, 24, 25): at most this many commands / LED groups, names and commands this long
+MAX_SHOWN_ITEMS = 16
+MAX_COMMAND_BYTES = 64
+MAX_GROUP_BYTES = 32
+MAX_COLOUR = 0xFFFFFF
 _SOURCE_RE = re.compile(rb"[a-z0-9_.\-]{1,32}")
 
 
@@ -175,6 +180,9 @@ class ExpressionMessage(_Message):
     face: tuple[int, int, int, int] | None = None
     frame: int | None = None
     raw: Expression | None = None
+    commands: tuple[str, ...] | None = None
+    colours: tuple[tuple[str, int], ...] | None = None
+    shown_at: int | None = None
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -203,6 +211,60 @@ class ExpressionMessage(_Message):
             s(self, "frame", check_uint(17, "frame", self.frame))
         if self.raw is not None:
             s(self, "raw", _EXPRESSIONS[check_uint(18, "raw", self.raw, 0, 7)])
+        if self.commands is not None:
+            s(self, "commands", _check_commands(self.commands))
+        if self.colours is not None:
+            s(self, "colours", _check_colours(self.colours))
+        if self.shown_at is not None:
+            s(self, "shown_at", check_uint(25, "shown_at", self.shown_at))
+
+    @property
+    def colour_map(self) -> dict[str, int]:
+        """``colours`` as a dict (empty when absent)."""
+        return dict(self.colours or ())
+
+
+def _check_text(key: int, name: str, v: Any, limit: int) -> str:
+    if not isinstance(v, str):
+        raise ProtocolError(f"{_where(key, name)} item {v!r}: must be a text string")
+    try:
+        n = len(v.encode("utf-8"))
+    except UnicodeEncodeError:
+        raise ProtocolError(f"{_where(key, name)} item {v!r}: must be valid Unicode text") from None
+    if not 1 <= n <= limit:
+        raise ProtocolError(f"{_where(key, name)} item {v!r} is {n} bytes: must be 1..{limit}")
+    return v
+
+
+def _check_commands(v: Any) -> tuple[str, ...]:
+    """Key 19: 1..16 device commands as text, each 1..64 UTF-8 bytes, in the order they were sent."""
+    if isinstance(v, str | bytes | bytearray) or not isinstance(v, Iterable):
+        raise ProtocolError(f"key 19 (commands) = {v!r}: must be an array of text strings")
+    items = list(v)
+    if not 1 <= len(items) <= MAX_SHOWN_ITEMS:
+        raise ProtocolError(f"key 19 (commands) has {len(items)} items: must have 1..{MAX_SHOWN_ITEMS}")
+    return tuple(_check_text(19, "commands", x, MAX_COMMAND_BYTES) for x in items)
+
+
+def _check_colours(v: Any) -> tuple[tuple[str, int], ...]:
+    """Key 24: 1..16 LED groups (name of 1..32 bytes) -> colour 0x00RRGGBB, held sorted by name."""
+    if isinstance(v, Mapping):
+        pairs = list(v.items())
+    elif isinstance(v, str | bytes | bytearray) or not isinstance(v, Iterable):
+        raise ProtocolError(f"key 24 (colours) = {v!r}: must be a map of group name to colour")
+    else:
+        pairs = [tuple(p) for p in v]
+    if not 1 <= len(pairs) <= MAX_SHOWN_ITEMS:
+        raise ProtocolError(f"key 24 (colours) has {len(pairs)} groups: must have 1..{MAX_SHOWN_ITEMS}")
+    out: dict[str, int] = {}
+    for pair in pairs:
+        if len(pair) != 2:
+            raise ProtocolError(f"key 24 (colours) item {pair!r}: must be a (group, colour) pair")
+        name = _check_text(24, "colours", pair[0], MAX_GROUP_BYTES)
+        if name in out:
+            raise ProtocolError(f"key 24 (colours) names group {name!r} twice")
+        out[name] = check_uint(24, "colours", pair[1], 0, MAX_COLOUR)
+    return tuple(sorted(out.items()))
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

@@ -8,7 +8,8 @@ from .categories import Expression
 from .messages import Encoding, ExpressionMessage, FrameMessage, Kind, Message, State, StatusMessage
 
 _FIELDS = {
-    Kind.EXPRESSION: ("category", "confidence", "votes", "scores", "valence", "arousal", "face", "frame", "raw"),
+    Kind.EXPRESSION: ("category", "confidence", "votes", "scores", "valence", "arousal", "face", "frame", "raw",
+                       "commands", "colours", "shown_at"),
     Kind.FRAME: ("width", "height", "encoding", "data"),
     Kind.STATUS: ("state", "detail"),
 }
@@ -31,6 +32,8 @@ def to_plain(msg: Message, *, data: str = "hex", names: bool = False) -> dict[st
             v = v.hex()
         elif isinstance(v, Expression | Encoding | State):
             v = v.name.lower() if names else int(v)
+        elif name == "colours":
+            v = dict(v)
         elif isinstance(v, tuple):
             v = list(v)
         out[name] = v

@@ -14,7 +14,7 @@ from .plain import from_plain
 
 __all__ = ["VECTOR_FILES", "from_plain", "load"]
 
-VECTOR_FILES = ("valid.json", "accepted.json", "invalid.json", "streams.json")
+VECTOR_FILES = ("valid.json", "accepted.json", "invalid.json", "streams.json", "extensions.json")
 
 
 def load(name: str) -> list[dict[str, Any]]:

@@ -22,8 +22,9 @@ from ferhal.protocol.categories import Expression
 
 from ferhal.drivers import Driver
 from ferhal.errors import ConfigError, DriverError
+from ferhal.shown import Shown
 
-from .commands import Command
+from .commands import Command, order
 from .core import FacePlanner
 from .emotions import EmotionTable, load_emotions
 from .line import LineSettings, open_serial
@@ -112,6 +113,11 @@ class IcubFaceDriver(Driver):
     def commands_for(self, expression: Expression | str | int) -> list[Command]:
         """The full command sequence ``expression`` sends (no I/O)."""
         return self.planner.commands_for(expression)
+
+    def last_shown(self) -> Shown:
+        """The board commands that give the face it shows now, every part in wire order (for ferhal/shown)."""
+        with self._cond:
+            return Shown(commands=tuple(c.text for c in order(dict(self.planner.wanted))))
 
     @property
     def status(self) -> tuple[int, str]:

@@ -15,6 +15,7 @@ from ferhal.protocol.categories import Expression
 
 from ferhal.drivers import Driver
 from ferhal.errors import ConfigError, DriverError
+from ferhal.shown import Shown
 
 from .core import LedCall, LedConfig, LedPlanner
 
@@ -170,6 +171,15 @@ class PepperLeds(Driver):
         """(state, detail): 1 online, 2 fault with the reason, 0 offline once closed."""
         with self._state_lock:
             return self._status
+
+    def last_shown(self) -> Shown | None:
+        """The fadeRGB calls and the colour per group for the colour it shows now (for ferhal/shown)."""
+        colour = self.desired
+        if colour is None:
+            return None
+        calls = self.config.calls_for_colour(colour)
+        return Shown(commands=tuple(f"{c.method} {c.args[0]} 0x{c.args[1]:06X} {c.args[2]:g}" for c in calls),
+                     colours={str(c.args[0]): int(c.args[1]) for c in calls})
 
     @property
     def desired(self) -> int | None:

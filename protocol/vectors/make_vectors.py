@@ -18,7 +18,7 @@ HERE = Path(__file__).parent
 KEYS = {
     "kind": 0, "seq": 1, "stamp": 2, "source": 3,
     "category": 10, "confidence": 11, "votes": 12, "scores": 13, "valence": 14, "arousal": 15,
-    "face": 16, "frame": 17, "raw": 18,
+    "face": 16, "frame": 17, "raw": 18, "commands": 19, "colours": 24, "shown_at": 25,
     "width": 20, "height": 21, "encoding": 22, "data": 23,
     "state": 30, "detail": 31,
 }
@@ -114,6 +114,22 @@ ACCEPTED = [
      {"kind": "expression", "seq": 7, "stamp": 0, "source": "esr9", "category": 1}),
 ]
 
+
+# What a robot shows (PROTOCOL.md §1, keys 19, 24, 25): valid messages with the optional keys a
+# decoder of protocol v1 before them does not know. "older" is what such a decoder gives (the
+# same message without those keys); extensions.json is kept apart from valid.json because
+# encoders that predate the keys (the C codec) cannot produce these bytes, only read them.
+SHOWN_BASE = {"kind": "expression", "seq": 3, "stamp": STAMP, "category": 1}
+EXTENSIONS = [
+    ("shown-icub", {**SHOWN_BASE, "source": "icub", "commands": ["L02", "R02", "M0B", "S70"],
+                    "shown_at": STAMP + 41250}),
+    ("shown-pepper", {**SHOWN_BASE, "source": "pepper",
+                      "commands": ["fadeRGB FaceLeds 0x00FF00 0.5", "fadeRGB ChestLeds 0x00FF00 0.5"],
+                      "colours": {"FaceLeds": 0x00FF00, "ChestLeds": 0x00FF00}, "shown_at": STAMP + 7000}),
+    ("shown-colours-only", {"kind": "expression", "seq": 0, "stamp": 0, "source": "p", "category": 6,
+                            "colours": {"a": 0xFF0000, "bb": 0, "AllLeds": 0xFFFFFF}}),
+]
+NEW_KEYS = ("commands", "colours", "shown_at")
 
 
 def enc(d: dict) -> str:
@@ -238,6 +254,12 @@ def main() -> None:
         valid.append({"name": name, "message": msg, "hex": body.hex(), "framed": framed(body).hex()})
         _FR[name] = framed(body)
     accepted = [{"name": n, "hex": h, "message": m} for n, h, m in ACCEPTED]
+    extensions = []
+    for name, msg in EXTENSIONS:
+        body = cbor2.dumps(to_cbor_map(msg), canonical=True)
+        older = {k: v for k, v in msg.items() if k not in NEW_KEYS}
+        extensions.append({"name": name, "message": msg, "older": older, "hex": body.hex(),
+                           "framed": framed(body).hex()})
     invalid = [{"name": n, "hex": h, "rule": r, "why": w} for n, h, r, w in INVALID]
     ex, st = _FR["spec-example"], _FR["status-fault"]
     body = bytes.fromhex(str(valid[0]["hex"]))
@@ -257,7 +279,7 @@ def main() -> None:
          "dropped": 1},
     ]
     for fname, data in (("valid.json", valid), ("accepted.json", accepted), ("invalid.json", invalid),
-                        ("streams.json", streams)):
+                        ("streams.json", streams), ("extensions.json", extensions)):
         (HERE / fname).write_text(json.dumps(data, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
         print(f"wrote {fname}: {len(data)} vectors")
 
