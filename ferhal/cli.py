@@ -9,6 +9,7 @@ from ferhal.dispatch import dispatch
 #: subcommand -> (module with ``main(argv) -> int``, one-line summary)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("ferhal.demo", "the whole scenario on one machine, hardware-free"),
+    "view": ("ferhal.view.cli", "serve a live web page of the cameras, the robots' faces and the nodes"),
     "run": ("ferhal.topology.cli", "start one node of a deployment described in a topology file"),
     "encode": ("ferhal.codec_cli", "build a protocol v1 message and print its bytes (hex, framed)"),
     "decode": ("ferhal.codec_cli", "decode protocol v1 bytes (hex, bare or framed) and print the message"),

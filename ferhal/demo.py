@@ -281,6 +281,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-size", default="640x480", metavar="WxH",
                    help="the camera's frame size (default 640x480, Pepper's; the model gets 320x240)")
     p.add_argument("--hold", type=float, default=3.0, help="seconds each bundled photo is shown (default 3)")
+    p.add_argument("--view", action="store_true",
+                   help="also serve the live web page (ferhal view) on 127.0.0.1 (default off)")
+    p.add_argument("--view-port", type=int, default=8420, metavar="PORT",
+                   help="the live page's port with --view (default 8420; 0 = any free)")
     p.add_argument("--no-table", action="store_true", help="print a line per second instead of a live table")
     p.add_argument("-v", "--verbose", action="store_true")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the summary")
@@ -294,6 +298,9 @@ def main(argv: list[str]) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if args.seconds <= 0 or args.fps <= 0 or args.hold <= 0:
         print("ferhal demo: --seconds, --fps and --hold must be positive", file=sys.stderr)
+        return 2
+    if not 0 <= args.view_port <= 65535:
+        print(f"ferhal demo: --view-port {args.view_port}: must be 0..65535 (0 = any free)", file=sys.stderr)
         return 2
     try:
         cam_w, cam_h = (int(x) for x in args.camera_size.lower().split("x"))
@@ -410,12 +417,16 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
     topo = parse_topology(template.read_text(encoding="utf-8"), str(template), sets)  # fail here, not in a child
     nodes = [NodeProcess(str(template), n, sets, args.verbose, work) for n in NODES]
     bus = None
+    view = None
     started = time.monotonic()
     try:
         nodes[0].start()  # pc-a runs the broker: wait for it before the others connect
         _wait_for_port(broker_port, nodes[0], 30)
         bus = ferhal.connect(topo.broker, node="demo")
         monitor = Monitor(bus, icub_mock, pepper_mock, out)
+        if args.view:
+            view = _start_view(topo.broker, args.view_port)
+            print(f"live view: {view.url}", flush=True)
         for n in nodes[1:]:
             n.start()
         say(f"broker {topo.broker}; iCub face board on {icub_mock.path}; Pepper NAOqi at {pepper_mock.url}")
@@ -444,6 +455,8 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
         monitor.poll()
         elapsed = time.monotonic() - started
     finally:
+        if view is not None:
+            view.stop()
         if bus is not None:
             bus.close()
         for n in reversed(nodes):
@@ -457,6 +470,13 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     print(_summary_text(summary, out))
     return 0
+
+
+def _start_view(broker: str, port: int) -> Any:
+    """``ferhal view`` in this process, on loopback, for ``--view``."""
+    from ferhal.view.cli import start_view
+
+    return start_view(broker, "127.0.0.1", port, node="demo-view")
 
 
 def _label(e: Expression | None) -> str:
