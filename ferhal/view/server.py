@@ -121,7 +121,7 @@ class ViewServer:
         cookie = request.cookies.get(COOKIE, "")
         if hmac.compare_digest(cookie.encode(), token.encode()):
             return await handler(request)
-        return web.Response(status=401, text="ferhal view: open the URL with ?token=... once (see `ferhal view --help`)\n")
+        return web.Response(status=401, text="ferhal view: open the URL with ?token=T once (T = the --token)\n")
 
     async def _index(self, request: web.Request) -> web.Response:
         text = (files("ferhal.view") / "static" / "index.html").read_text(encoding="utf-8")

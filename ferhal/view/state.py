@@ -267,7 +267,7 @@ class ViewState:
                         "stamp": r.stamp, "shown_at": r.shown_at, "seq": r.seq}
             if kind == "nodes":
                 rows = []
-                for node, (s, got) in sorted(self.statuses.items()):
+                for node, (s, _got) in sorted(self.statuses.items()):
                     age = max(0.0, now - s.stamp / 1e6)
                     rows.append({"node": node, "state": s.state.name.lower(), "detail": s.detail or "",
                                  "age": round(age, 1), "stale": age > STALE_AFTER_S})

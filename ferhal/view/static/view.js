@@ -279,7 +279,8 @@ function onStats(s) {
   const robots = Object.entries(s.robot_ms_p50).map(([r, v]) => `${r} ${v} ms`).join(", ") || "-";
   const dec = s.decision_ms_p50 != null ? s.decision_ms_p50 + " ms" : "-";
   document.getElementById("stats").textContent =
-    `${fps} · capture→decision p50 ${dec} · capture→robot p50 ${robots} · ${s.viewers} viewer(s)` +
+    `${fps} · capture→decision p50 ${dec} · capture→robot p50 ${robots} · ${s.viewers} viewer(s), ` +
+    `${s.viewers_gone} disconnected` +
     (s.allow_commands ? " · commands allowed" : " · read-only");
 }
 
