@@ -27,7 +27,7 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
-from ferhal.errors import FerhalError
+from ferhal.errors import ConfigError, FerhalError
 from ferhal.protocol import Expression, ExpressionMessage, StatusMessage, now_us
 
 log = logging.getLogger("ferhal.demo")
@@ -323,9 +323,16 @@ def main(argv: list[str]) -> int:
     with tempfile.TemporaryDirectory(prefix="ferhal-demo-") as tmp:
         try:
             return _run(args, out, Path(tmp), stop)
+        except _ViewConfigError as exc:  # --view without the extra `view`, or its port taken
+            print(f"ferhal demo: {exc}", file=sys.stderr)
+            return 2
         except FerhalError as exc:
             print(f"ferhal demo: {exc}", file=sys.stderr)
             return 1
+
+
+class _ViewConfigError(ConfigError):
+    """``ferhal view`` refused its configuration (exit 2 of the view: the demo exits 2 too)."""
 
 
 class NodeProcess:
@@ -425,7 +432,7 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
         bus = ferhal.connect(topo.broker, node="demo")
         monitor = Monitor(bus, icub_mock, pepper_mock, out)
         if args.view:
-            view = _start_view(topo.broker, args.view_port)
+            view = _start_view(topo.broker, args.view_port, work)
             print(f"live view: {view.url}", flush=True)
         for n in nodes[1:]:
             n.start()
@@ -472,11 +479,45 @@ def _run(args: argparse.Namespace, out: Path, work: Path, stop: threading.Event)
     return 0
 
 
-def _start_view(broker: str, port: int) -> Any:
-    """``ferhal view`` in this process, on loopback, for ``--view``."""
-    from ferhal.view.cli import start_view
+class _ViewProcess:
+    """``ferhal view`` as the demo's child process (its own interpreter: it never competes with the mocks' threads)."""
 
-    return start_view(broker, "127.0.0.1", port, node="demo-view")
+    def __init__(self, broker: str, port: int, logdir: Path) -> None:
+        from ferhal.topology.runner import _die_with_parent
+
+        self.proc = subprocess.Popen(
+            [sys.executable, "-P", "-m", "ferhal.cli", "view", "--broker", broker, "--port", str(port)],
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+        self.log = logdir / "view.log"
+        assert self.proc.stdout is not None
+        first = self.proc.stdout.readline()  # "ferhal view: serving URL ...", or why it cannot
+        if "serving http://" not in first:
+            self.proc.wait(timeout=10)
+            code = self.proc.returncode
+            raise _ViewConfigError(first.strip() or "ferhal view exited") if code == 2 else FerhalError(first.strip())
+        self.url = first[first.index("http://"):].split()[0]
+        threading.Thread(target=self._drain, name="view-log", daemon=True).start()
+
+    def _drain(self) -> None:
+        assert self.proc.stdout is not None
+        with open(self.log, "a", encoding="utf-8") as fh:
+            for line in self.proc.stdout:
+                fh.write(line)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+
+
+def _start_view(broker: str, port: int, logdir: Path) -> Any:
+    """``ferhal view`` on loopback for ``--view``, on the demo's broker."""
+    return _ViewProcess(broker, port, logdir)
 
 
 def _label(e: Expression | None) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import errno
 import logging
 import signal
 import sys
@@ -129,6 +130,8 @@ def start_view(broker: str, host: str = "127.0.0.1", port: int = DEFAULT_PORT, t
     if not ready.wait(15) or "error" in got:
         bus.close()
         exc = got.get("error")
+        if isinstance(exc, OSError) and exc.errno == errno.EADDRINUSE:
+            raise ConfigError(f"--port {port} on {host} is in use: choose another port, or 0 for any free one")
         raise FerhalError(f"the view cannot serve on {host}:{port}: {exc}") from None
     _attach(bus, state)
     bus.set_status(1, f"serving {_url(host, got['port'], None)}")

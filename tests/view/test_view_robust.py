@@ -193,3 +193,15 @@ def test_beyond_loopback_needs_a_token() -> None:
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "--token" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_port_in_use_is_a_usage_error(setup) -> None:
+    broker, _bus, view = setup
+    _p, url = view("--broker", broker.url)
+    port = url.rsplit(":", 1)[1].strip("/")
+    r = subprocess.run([sys.executable, "-m", "ferhal.cli", "view", "--broker", broker.url, "--port", port],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "in use" in r.stderr and r.stderr.count("\n") == 1, r.stderr
+    r = subprocess.run([sys.executable, "-m", "ferhal.cli", "demo", "--view", "--view-port", port, "--seconds", "5",
+                        "-q"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "in use" in r.stderr, r.stderr

@@ -8,7 +8,7 @@ const CAT_COLOUR = {neutral: "#bbbbbb", happy: "#00ff00", sad: "#3060ff", surpri
                     fear: "#ffff00", disgust: "#ff00ff", anger: "#ff0000", contempt: "#00ffff"};
 const SVGNS = "http://www.w3.org/2000/svg";
 
-// what tests and bench/view.py read: DOM update latencies (ms, bus publish -> DOM) and counters
+// what tests and bench/view.py read: DOM update latencies ({robot, ms}: shown_at -> DOM) and counters
 const ferhalView = window.ferhalView = {latencies: [], updates: 0, frames: 0, events: 0, allowCommands: false};
 
 const models = {};   // name -> latest model item
@@ -218,7 +218,7 @@ function onRobot(r) {
   card.querySelector(".commands").hidden = !ferhalView.allowCommands;
   if (r.shown_at) {
     const lat = Date.now() - r.shown_at / 1000;  // bus publish (shown_at) -> DOM updated, same clock
-    ferhalView.latencies.push(lat);
+    ferhalView.latencies.push({robot: r.name, ms: lat});
     if (ferhalView.latencies.length > 5000) ferhalView.latencies.shift();
   }
   ferhalView.updates++;
