@@ -86,82 +86,92 @@ def robot_latency(out: Path) -> dict[str, dict]:
     return {name: r["latency_ms"] for name, r in s["robots"].items()}
 
 
+def measure_view(args: argparse.Namespace, ferhal: str, tmpd: Path) -> None:
+    """DOM latency in the browser and the view's CPU with 0, 1 and 3 browsers, on a running demo."""
+    import ferhal as fh
+    from ferhal.protocol import Expression, ExpressionMessage, now_us
+
+    d = demo(ferhal, str(tmpd / "a"), args.samples * 0.05 + 6 * args.cpu_window + 60, args.fps)
+    view = None
+    browsers = []
+    try:
+        broker = read_broker(d)
+        view = subprocess.Popen([ferhal, "view", "--broker", broker, "--port", "0"], stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+        url = read_url(view, "ferhal view: serving", 30)
+        time.sleep(8)  # the demo's nodes up, frames flowing
+        cpu = {0: cpu_share(view.pid, args.cpu_window)}
+        browsers.append(browser(tmpd / "p0"))
+        browsers[0].get(url)
+        time.sleep(3)
+        cpu[1] = cpu_share(view.pid, args.cpu_window)
+        bus = fh.connect(broker, node="bench-view")
+        for i in range(args.samples):
+            t = now_us()
+            cats = (Expression.HAPPY, Expression.ANGER)
+            bus.publish("ferhal/shown/bench", ExpressionMessage(
+                source="bench", seq=i, stamp=t, category=cats[i % 2],
+                commands=("L02", "R02", "M0B" if i % 2 == 0 else "M38", "S70"), shown_at=t))
+            time.sleep(0.05)
+        time.sleep(1)
+        lat = [x["ms"] for x in browsers[0].execute_script("return window.ferhalView.latencies")
+               if x["robot"] == "bench"]
+        fps_text = browsers[0].find_element("id", "stats").text
+        browsers[0].save_screenshot(str(HERE.parent / "docs" / "view.png"))
+        bus.close()
+        for i in (1, 2):
+            browsers.append(browser(tmpd / f"p{i}"))
+            browsers[i].get(url)
+        time.sleep(3)
+        cpu[3] = cpu_share(view.pid, args.cpu_window)
+    finally:
+        for b in browsers:
+            b.quit()
+        if view is not None:
+            view.terminate()
+            view.wait(20)
+        d.terminate()
+        d.wait(60)
+    print(f"\nbus publish -> DOM updated, in the browser, {len(lat)} of {args.samples} samples "
+          f"(the demo at {args.fps:g} fps running; page: {fps_text.split(' · ')[0]}):")
+    if lat:
+        print(f"  p50 {statistics.median(lat):.1f} ms (goal <= {GOAL_P50:g}), p99 {pct(lat, 99):.1f} ms "
+              f"(goal <= {GOAL_P99:g}), max {max(lat):.1f} ms")
+    print("CPU of the `ferhal view` process (% of one core): " +
+          ", ".join(f"{n} browser(s) {c:.1f} %" for n, c in cpu.items()) +
+          f"; per browser about {(cpu[3] - cpu[0]) / 3:.1f} %")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=400, help="shown messages published for the DOM latency")
     ap.add_argument("--fps", type=float, default=30.0)
     ap.add_argument("--cpu-window", type=float, default=10.0, help="seconds per CPU reading")
     ap.add_argument("--e2e-seconds", type=float, default=30.0)
+    ap.add_argument("--e2e-only", action="store_true", help="only the demo's end-to-end runs")
     args = ap.parse_args()
     ferhal = str(Path(sys.executable).with_name("ferhal"))
-    import ferhal as fh
-    from ferhal.protocol import Expression, ExpressionMessage, now_us
-
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores (shared), Python {platform.python_version()}, "
           f"load {os.getloadavg()[0]:.1f}")
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
         # 1. DOM latency and CPU per browser, against a separate `ferhal view` on the running demo
-        d = demo(ferhal, str(tmpd / "a"), args.samples * 0.05 + 6 * args.cpu_window + 60, args.fps)
-        view = None
-        browsers = []
-        try:
-            broker = read_broker(d)
-            view = subprocess.Popen([ferhal, "view", "--broker", broker, "--port", "0"], stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT, text=True)
-            url = read_url(view, "ferhal view: serving", 30)
-            time.sleep(8)  # the demo's nodes up, frames flowing
-            cpu = {0: cpu_share(view.pid, args.cpu_window)}
-            browsers.append(browser(tmpd / "p0"))
-            browsers[0].get(url)
-            time.sleep(3)
-            cpu[1] = cpu_share(view.pid, args.cpu_window)
-            bus = fh.connect(broker, node="bench-view")
-            for i in range(args.samples):
-                t = now_us()
-                cats = (Expression.HAPPY, Expression.ANGER)
-                bus.publish("ferhal/shown/bench", ExpressionMessage(
-                    source="bench", seq=i, stamp=t, category=cats[i % 2],
-                    commands=("L02", "R02", "M0B" if i % 2 == 0 else "M38", "S70"), shown_at=t))
-                time.sleep(0.05)
-            time.sleep(1)
-            lat = [x["ms"] for x in browsers[0].execute_script("return window.ferhalView.latencies")
-                   if x["robot"] == "bench"]
-            fps_text = browsers[0].find_element("id", "stats").text
-            browsers[0].save_screenshot(str(HERE.parent / "docs" / "view.png"))
-            bus.close()
-            for i in (1, 2):
-                browsers.append(browser(tmpd / f"p{i}"))
-                browsers[i].get(url)
-            time.sleep(3)
-            cpu[3] = cpu_share(view.pid, args.cpu_window)
-        finally:
-            for b in browsers:
-                b.quit()
-            if view is not None:
-                view.terminate()
-                view.wait(20)
-            d.terminate()
-            d.wait(60)
-        print(f"\nbus publish -> DOM updated, in the browser, {len(lat)} of {args.samples} samples "
-              f"(the demo at {args.fps:g} fps running; page: {fps_text.split(' · ')[0]}):")
-        if lat:
-            print(f"  p50 {statistics.median(lat):.1f} ms (goal <= {GOAL_P50:g}), p99 {pct(lat, 99):.1f} ms "
-                  f"(goal <= {GOAL_P99:g}), max {max(lat):.1f} ms")
-        print("CPU of the `ferhal view` process (% of one core): " +
-              ", ".join(f"{n} browser(s) {c:.1f} %" for n, c in cpu.items()) +
-              f"; per browser about {(cpu[3] - cpu[0]) / 3:.1f} %")
-
+        if not args.e2e_only:
+            measure_view(args, ferhal, tmpd)
         # 2. the demo's own end-to-end latency, with a viewer open and without
         rows = {}
-        for label, extra in (("without a viewer", ()), ("with --view and a browser", ("--view", "--view-port", "0"))):
+        runs = (("without a viewer", (), False), ("--view, no browser", ("--view", "--view-port", "0"), False),
+                ("--view and a browser", ("--view", "--view-port", "0"), True))
+        for label, extra, with_browser in runs:
             out = tmpd / label.replace(" ", "-")
             p = demo(ferhal, str(out), args.e2e_seconds, args.fps, *extra)
             b = None
             try:
                 if extra:
-                    b = browser(tmpd / "pe2e")
-                    b.get(read_url(p, "live view:", 120))
+                    url = read_url(p, "live view:", 120)
+                    if with_browser:
+                        b = browser(tmpd / "pe2e")
+                        b.get(url)
                 p.wait(args.e2e_seconds + 180)
             finally:
                 if b is not None:

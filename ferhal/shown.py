@@ -65,9 +65,9 @@ class ShownPublisher:
         try:
             hook = getattr(driver, "last_shown", None)
             shown = hook() if hook is not None else None
-            with self._lock:
-                seq, self._seq = self._seq, next_seq(self._seq)
-            msg = shown_message(self.robot, decision, shown, seq=seq, shown_at=shown_at)
+            with self._lock:  # seq advances only for a message that was built: no gaps for bad reports
+                msg = shown_message(self.robot, decision, shown, seq=self._seq, shown_at=shown_at)
+                self._seq = next_seq(self._seq)
             return bool(self.bus.publish(self.topic, msg, qos=0, retain=True))
         except (FerhalError, ValueError, TypeError) as exc:
             log.warning("cannot publish what %s shows: %s", self.robot, exc)

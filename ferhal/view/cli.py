@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="secret a browser must give once as ?token=T (then a cookie); default none")
     p.add_argument("--allow-commands", action="store_true",
                    help="let the page publish expressions to robots (default: read-only)")
+    p.add_argument("--max-fps", type=float, default=15.0,
+                   help="frames per second per camera sent to each browser (default 15; 0 = no cap)")
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages (default warnings only)")
     p.add_argument("--version", action="store_true", help="print the version and exit")
     return p
@@ -91,7 +93,7 @@ def _attach(bus: Any, state: Any) -> None:
 
 
 def start_view(broker: str, host: str = "127.0.0.1", port: int = DEFAULT_PORT, token: str | None = None,
-               allow_commands: bool = False, node: str = "view") -> ViewHandle:
+               allow_commands: bool = False, node: str = "view", max_fps: float = 15.0) -> ViewHandle:
     """Connect to ``broker`` and serve the view from a background thread; returns once it listens."""
     missing = _missing_extra()
     if missing:
@@ -104,7 +106,7 @@ def start_view(broker: str, host: str = "127.0.0.1", port: int = DEFAULT_PORT, t
 
     bus = ferhal.connect(broker, node=node)
     state = ViewState(allow_commands=allow_commands)
-    server = ViewServer(state, ViewConfig(host, port, token, allow_commands), publish=bus.publish)
+    server = ViewServer(state, ViewConfig(host, port, token, allow_commands, max_fps), publish=bus.publish)
     loop = asyncio.new_event_loop()
     stop_ev: list[asyncio.Event] = []
     ready = threading.Event()
@@ -159,6 +161,8 @@ def main(argv: list[str]) -> int:
         return 2
     try:
         check_config(args.host, args.port, args.token)
+        if not 0 <= args.max_fps <= 1000:
+            raise ConfigError(f"--max-fps {args.max_fps:g}: must be 0..1000 (0 = no cap)")
     except ConfigError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 2
@@ -166,7 +170,8 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        view = start_view(args.broker, args.host, args.port, args.token, args.allow_commands)
+        view = start_view(args.broker, args.host, args.port, args.token, args.allow_commands,
+                          max_fps=args.max_fps)
     except ConfigError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 2

@@ -51,6 +51,8 @@ class ViewConfig:
     port: int = 8420
     token: str | None = None
     allow_commands: bool = False
+    #: frames per second per camera sent to each browser (0: as fast as it takes them)
+    max_fps: float = 15.0
 
 
 class ViewServer:
@@ -141,27 +143,41 @@ class ViewServer:
         wake = asyncio.Event()
         self._wake.add(wake)
         sent: dict[str, int] = {}
+        frame_sent: dict[str, float] = {}  # camera item -> when this browser last got one (for --max-fps)
+        interval = 1.0 / self.config.max_fps if self.config.max_fps > 0 else 0.0
+        loop = asyncio.get_running_loop()
         self.state.viewers += 1
         try:
             wake.set()
+            wait = _KEEPALIVE_S
             while True:
                 try:
-                    await asyncio.wait_for(wake.wait(), _KEEPALIVE_S)
+                    await asyncio.wait_for(wake.wait(), wait)
                 except TimeoutError:
-                    await resp.write(b": keep-alive\n\n")
-                    continue
+                    if wait >= _KEEPALIVE_S:
+                        await resp.write(b": keep-alive\n\n")
+                        continue
                 wake.clear()
-                for key, version in self.state.versions().items():
+                wait = _KEEPALIVE_S
+                versions = self.state.versions()
+                for key, version in versions.items():
                     if sent.get(key) == version:
                         continue
-                    data = await asyncio.to_thread(self.state.item_json, key) if key.startswith("frame:") \
+                    is_frame = key.startswith("frame:")
+                    if is_frame and interval:
+                        due = frame_sent.get(key, 0.0) + interval - loop.time()
+                        if due > 0:  # too soon for this browser: the newest frame goes when it is due
+                            wait = min(wait, due)
+                            continue
+                        frame_sent[key] = loop.time()
+                    data = await asyncio.to_thread(self.state.item_json, key) if is_frame \
                         else self.state.item_json(key)
                     sent[key] = version
                     if data is None:
                         continue
                     # one write per item, awaited: a slow browser holds this writer, not the others
                     await resp.write(f"event: {key.split(':', 1)[0]}\ndata: {data}\n\n".encode())
-                for key in [k for k in sent if k not in self.state.versions()]:
+                for key in [k for k in sent if k not in versions]:
                     del sent[key]
         except (ConnectionResetError, RuntimeError):  # the browser went away mid-stream
             self.state.viewers_gone += 1

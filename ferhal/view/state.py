@@ -125,6 +125,7 @@ class ViewState:
         self._versions: dict[str, int] = {}
         self._version = 0
         self.on_change: Callable[[], None] = lambda: None
+        self._json_cache: dict[str, tuple[int | None, str]] = {}
 
     # -- in: bus messages ------------------------------------------------------------------------
 
@@ -288,9 +289,17 @@ class ViewState:
             return None
 
     def item_json(self, key: str) -> str | None:
-        """``item(key)`` as compact JSON."""
+        """``item(key)`` as compact JSON; a frame's is made once per version, whatever the number of browsers."""
+        version = self._versions.get(key)
+        if key.startswith("frame:"):
+            cached = self._json_cache.get(key)
+            if cached is not None and cached[0] == version:
+                return cached[1]
         it = self.item(key)
-        return None if it is None else json.dumps(it, separators=(",", ":"))
+        text = None if it is None else json.dumps(it, separators=(",", ":"))
+        if key.startswith("frame:") and text is not None:
+            self._json_cache[key] = (version, text)
+        return text
 
 
 def image_data_url_check(msg: FrameMessage) -> bool:

@@ -101,7 +101,7 @@ def test_bad_frames_statuses_and_floods_are_dropped_and_said(setup, browser, pol
 
 def test_slow_and_vanishing_viewers_do_not_hold_up_the_others(setup, browser, poll) -> None:
     broker, bus, view = setup
-    _proc, url = view("--broker", broker.url)
+    _proc, url = view("--broker", broker.url, "--max-fps", "0")  # no cap: only back-pressure skips frames
     browser.get(url)
     poll(lambda: browser.find_element("id", "conn").get_attribute("data-state") == "open", 10, "stream open")
     # browsers that vanish mid-stream (reset connections)
@@ -205,3 +205,32 @@ def test_a_port_in_use_is_a_usage_error(setup) -> None:
     r = subprocess.run([sys.executable, "-m", "ferhal.cli", "demo", "--view", "--view-port", port, "--seconds", "5",
                         "-q"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "in use" in r.stderr, r.stderr
+
+
+def test_frames_per_browser_are_capped_by_max_fps(setup) -> None:
+    broker, bus, view = setup
+    _proc, url = view("--broker", broker.url, "--max-fps", "4")
+    s = _open_events(url)
+    s.settimeout(1)
+    t0 = time.monotonic()
+    for i in range(60):
+        bus.publish("ferhal/frames/cam2", FrameMessage(source="cam2", width=320, height=240,
+                                                       encoding=Encoding.JPEG, data=_jpeg(i), seq=i))
+        time.sleep(0.02)
+    got = b""
+    seqs: list[int] = []
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and 59 not in seqs:
+        try:
+            chunk = s.recv(1 << 16)
+        except TimeoutError:
+            continue
+        if not chunk:
+            break
+        got += chunk
+        seqs = [json.loads(line[6:])["seq"] for line in got.split(b"\n")
+                if line.startswith(b"data: {\"camera\":\"cam2\"") and line.endswith(b"}")]
+    elapsed = time.monotonic() - t0
+    s.close()
+    assert seqs and seqs[-1] == 59  # the newest frame always arrives
+    assert len(seqs) <= 4 * elapsed + 1, (len(seqs), elapsed)  # at most 4 a second (here ~1.2 s of frames)
