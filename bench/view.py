@@ -105,6 +105,7 @@ def measure_view(args: argparse.Namespace, ferhal: str, tmpd: Path) -> None:
         browsers[0].get(url)
         time.sleep(3)
         cpu[1] = cpu_share(view.pid, args.cpu_window)
+        browsers[0].save_screenshot(str(HERE.parent / "docs" / "view.png"))  # the README's picture
         bus = fh.connect(broker, node="bench-view")
         for i in range(args.samples):
             t = now_us()
@@ -117,7 +118,6 @@ def measure_view(args: argparse.Namespace, ferhal: str, tmpd: Path) -> None:
         lat = [x["ms"] for x in browsers[0].execute_script("return window.ferhalView.latencies")
                if x["robot"] == "bench"]
         fps_text = browsers[0].find_element("id", "stats").text
-        browsers[0].save_screenshot(str(HERE.parent / "docs" / "view.png"))
         bus.close()
         for i in (1, 2):
             browsers.append(browser(tmpd / f"p{i}"))
