@@ -181,7 +181,8 @@ class ExpressionMessage(_Message):
     frame: int | None = None
     raw: Expression | None = None
     commands: tuple[str, ...] | None = None
-    colours: tuple[tuple[str, int], ...] | None = None
+    #: given as a mapping or (group, colour) pairs; held as pairs sorted by group
+    colours: tuple[tuple[str, int], ...] | Mapping[str, int] | None = None
     shown_at: int | None = None
 
     def __post_init__(self) -> None:

@@ -117,7 +117,11 @@ def start_view(broker: str, host: str = "127.0.0.1", port: int = DEFAULT_PORT, t
 
         async def main() -> None:
             stop_ev.append(asyncio.Event())
-            await serve(server, stop_ev[0], ready=lambda p: (got.update(port=p), ready.set()))
+            def on_ready(port: int) -> None:
+                got["port"] = port
+                ready.set()
+
+            await serve(server, stop_ev[0], ready=on_ready)
 
         try:
             loop.run_until_complete(main())
