@@ -32,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; 0 = any free)")
     p.add_argument("--token", default=None,
                    help="secret a browser must give once as ?token=T (then a cookie); default none")
+    p.add_argument("--users", default=None, metavar="FILE",
+                   help="the broker's users file: browsers log in with HTTP Basic as one of its users (default none)")
     p.add_argument("--allow-commands", action="store_true",
                    help="let the page publish expressions to robots (default: read-only)")
     p.add_argument("--max-fps", type=float, default=15.0,
@@ -41,17 +43,29 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def check_config(host: str, port: int, token: str | None) -> None:
-    """ConfigError for a port out of range, or a non-loopback host without a token."""
+def check_config(host: str, port: int, token: str | None, users: str | None = None) -> None:
+    """ConfigError for a port out of range, or a non-loopback host without a token or users file."""
     from .server import is_loopback  # noqa: PLC0415 - only with the extra installed
 
     if not 0 <= port <= 65535:
         raise ConfigError(f"--port {port}: must be 0..65535 (0 = any free port)")
     if token is not None and not token.strip():
         raise ConfigError("--token is empty: give a secret, e.g. --token \"$(openssl rand -hex 16)\"")
-    if not is_loopback(host) and token is None:
+    if not is_loopback(host) and token is None and users is None:
         raise ConfigError(f"--host {host}: serving beyond loopback needs --token T (browsers then open "
-                          "http://HOST:PORT/?token=T once)")
+                          "http://HOST:PORT/?token=T once) or --users FILE (the broker's users file)")
+
+
+def load_users(path: str | None) -> dict[str, Any] | None:
+    """The broker's users file, or None; ConfigError when it cannot be read."""
+    if path is None:
+        return None
+    from ferhal.broker.auth import load_password_file
+
+    try:
+        return load_password_file(path)
+    except OSError as exc:
+        raise ConfigError(f"--users {path}: cannot read it: {exc.strerror or exc}") from None
 
 
 def _missing_extra() -> str | None:
@@ -93,12 +107,14 @@ def _attach(bus: Any, state: Any) -> None:
 
 
 def start_view(broker: str, host: str = "127.0.0.1", port: int = DEFAULT_PORT, token: str | None = None,
-               allow_commands: bool = False, node: str = "view", max_fps: float = 15.0) -> ViewHandle:
+               allow_commands: bool = False, node: str = "view", max_fps: float = 15.0,
+               users: str | None = None) -> ViewHandle:
     """Connect to ``broker`` and serve the view from a background thread; returns once it listens."""
     missing = _missing_extra()
     if missing:
         raise ConfigError(missing)
-    check_config(host, port, token)
+    check_config(host, port, token, users)
+    user_table = load_users(users)
     import ferhal
 
     from .server import ViewConfig, ViewServer, serve
@@ -106,7 +122,7 @@ def start_view(broker: str, host: str = "127.0.0.1", port: int = DEFAULT_PORT, t
 
     bus = ferhal.connect(broker, node=node)
     state = ViewState(allow_commands=allow_commands)
-    server = ViewServer(state, ViewConfig(host, port, token, allow_commands, max_fps), publish=bus.publish)
+    server = ViewServer(state, ViewConfig(host, port, token, allow_commands, max_fps, user_table), publish=bus.publish)
     loop = asyncio.new_event_loop()
     stop_ev: list[asyncio.Event] = []
     ready = threading.Event()
@@ -164,7 +180,7 @@ def main(argv: list[str]) -> int:
         print(f"{PROG}: {missing}", file=sys.stderr)
         return 2
     try:
-        check_config(args.host, args.port, args.token)
+        check_config(args.host, args.port, args.token, args.users)
         if not 0 <= args.max_fps <= 1000:
             raise ConfigError(f"--max-fps {args.max_fps:g}: must be 0..1000 (0 = no cap)")
     except ConfigError as exc:
@@ -175,7 +191,7 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         view = start_view(args.broker, args.host, args.port, args.token, args.allow_commands,
-                          max_fps=args.max_fps)
+                          max_fps=args.max_fps, users=args.users)
     except ConfigError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 2

@@ -8,6 +8,8 @@ the bus or the other tabs.
 from __future__ import annotations
 
 import asyncio
+import base64
+import hashlib
 import hmac
 import ipaddress
 import json
@@ -53,6 +55,8 @@ class ViewConfig:
     allow_commands: bool = False
     #: frames per second per camera sent to each browser (0: as fast as it takes them)
     max_fps: float = 15.0
+    #: the broker's users (ferhal.broker.auth): HTTP Basic with the same names and passwords
+    users: dict[str, Any] | None = None
 
 
 class ViewServer:
@@ -66,6 +70,7 @@ class ViewServer:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._pending = threading.Event()
         self._cmd_seq = 0
+        self._good_basic: set[bytes] = set()
         state.on_change = self._changed
 
     # -- waking the writers from the bus thread (one scheduled callback at a time, whatever the rate)
@@ -112,18 +117,42 @@ class ViewServer:
 
     @web.middleware
     async def _auth(self, request: web.Request, handler: Any) -> web.StreamResponse:
-        token = self.config.token
-        if token is None:
+        token, users = self.config.token, self.config.users
+        if token is None and users is None:
             return await handler(request)
-        given = request.query.get("token")
-        if given is not None and hmac.compare_digest(given.encode(), token.encode()):
-            resp = await handler(request)
-            resp.set_cookie(COOKIE, token, httponly=True, samesite="Strict")
-            return resp
-        cookie = request.cookies.get(COOKIE, "")
-        if hmac.compare_digest(cookie.encode(), token.encode()):
+        if token is not None:
+            given = request.query.get("token")
+            if given is not None and hmac.compare_digest(given.encode(), token.encode()):
+                resp = await handler(request)
+                resp.set_cookie(COOKIE, token, httponly=True, samesite="Strict")
+                return resp
+            cookie = request.cookies.get(COOKIE, "")
+            if hmac.compare_digest(cookie.encode(), token.encode()):
+                return await handler(request)
+        if users is not None and await self._basic_ok(request.headers.get("Authorization", "")):
             return await handler(request)
-        return web.Response(status=401, text="ferhal view: open the URL with ?token=T once (T = the --token)\n")
+        headers = {"WWW-Authenticate": 'Basic realm="ferhal view"'} if users is not None else {}
+        what = "?token=T once (T = the --token)" if token is not None else "a user of the broker's users file"
+        return web.Response(status=401, text=f"ferhal view: open it with {what}\n", headers=headers)
+
+    async def _basic_ok(self, header: str) -> bool:
+        """HTTP Basic credentials checked against the users file (scrypt off the loop; good ones remembered)."""
+        users = self.config.users or {}
+        if not header.startswith("Basic ") or len(header) > 1024:
+            return False
+        key = hashlib.sha256(header.encode()).digest()
+        if key in self._good_basic:
+            return True
+        try:
+            user, _, password = base64.b64decode(header[6:], validate=True).decode("utf-8").partition(":")
+        except (ValueError, UnicodeDecodeError):
+            return False
+        stored = users.get(user)
+        if stored is None or not await asyncio.to_thread(stored.verify, password.encode()):
+            return False
+        if len(self._good_basic) < 64:
+            self._good_basic.add(key)
+        return True
 
     async def _index(self, request: web.Request) -> web.Response:
         text = (files("ferhal.view") / "static" / "index.html").read_text(encoding="utf-8")

@@ -234,3 +234,34 @@ def test_frames_per_browser_are_capped_by_max_fps(setup) -> None:
     s.close()
     assert seqs and seqs[-1] == 59  # the newest frame always arrives
     assert len(seqs) <= 4 * elapsed + 1, (len(seqs), elapsed)  # at most 4 a second (here ~1.2 s of frames)
+
+
+def test_users_file_logs_in_with_http_basic(setup, tmp_path) -> None:
+    import base64
+
+    from ferhal.broker.auth import set_password
+
+    broker, _bus, view = setup
+    users = tmp_path / "users.txt"
+    set_password(users, "alice", "wonderland")
+    _p, url = view("--broker", broker.url, "--users", str(users))
+    with pytest.raises(urllib.error.HTTPError) as info:
+        urllib.request.urlopen(url, timeout=10)
+    assert info.value.code == 401 and info.value.headers["WWW-Authenticate"].startswith("Basic")
+
+    def get(user: str, password: str) -> int:
+        auth = base64.b64encode(f"{user}:{password}".encode()).decode()
+        req = urllib.request.Request(url, headers={"Authorization": f"Basic {auth}"})
+        try:
+            with urllib.request.urlopen(req, timeout=20) as r:
+                return r.status
+        except urllib.error.HTTPError as exc:
+            return exc.code
+
+    assert get("alice", "wonderland") == 200
+    assert get("alice", "looking-glass") == 401
+    assert get("bob", "wonderland") == 401
+    r = subprocess.run([sys.executable, "-m", "ferhal.cli", "view", "--host", "0.0.0.0", "--port", "0",
+                        "--users", str(tmp_path / "missing.txt"), "--broker", broker.url],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "missing.txt" in r.stderr and r.stderr.count("\n") == 1, r.stderr
