@@ -454,12 +454,14 @@ typedef struct {
     uint8_t required;
 } field;
 
-enum { WT_U, WT_F, WT_FS, WT_T, WT_B, WT_U8, WT_F8, WT_U4 };
+/* WT_TA, WT_MC: what a robot shows (keys 19 and 24, PROTOCOL.md section 1); checked, not stored */
+enum { WT_U, WT_F, WT_FS, WT_T, WT_B, WT_U8, WT_F8, WT_U4, WT_TA, WT_MC };
 
 static const field FIELDS[] = {
     {1, 0, WT_U, 1}, {2, 0, WT_U, 1}, {3, 0, WT_T, 1},
     {10, 1, WT_U, 1}, {11, 1, WT_F, 0}, {12, 1, WT_U8, 0}, {13, 1, WT_F8, 0}, {14, 1, WT_FS, 0},
     {15, 1, WT_F, 0}, {16, 1, WT_U4, 0}, {17, 1, WT_U, 0}, {18, 1, WT_U, 0},
+    {19, 1, WT_TA, 0}, {24, 1, WT_MC, 0}, {25, 1, WT_U, 0},
     {20, 2, WT_U, 1}, {21, 2, WT_U, 1}, {22, 2, WT_U, 1}, {23, 2, WT_B, 1},
     {30, 3, WT_U, 1}, {31, 3, WT_T, 0},
 };
@@ -495,6 +497,27 @@ static int check_wire(const reader *r, size_t pos, uint8_t wt)
         return it.major == 3u ? FERHAL_OK : FERHAL_E_WRONG_TYPE;
     case WT_B:
         return it.major == 2u ? FERHAL_OK : FERHAL_E_WRONG_TYPE;
+    case WT_TA: /* commands: 1..16 text strings of 1..64 bytes */
+    case WT_MC: /* colours: 1..16 pairs, a group name of 1..32 bytes -> 0x00RRGGBB */
+        if (it.major != (wt == WT_TA ? 4u : 5u))
+            return FERHAL_E_WRONG_TYPE;
+        for (i = 0; i < it.val; i++) {
+            if (read_head(&c, &el, 2))
+                return FERHAL_E_MALFORMED;
+            if (el.major != 3u)
+                return FERHAL_E_WRONG_TYPE;
+            if (el.val < 1u || el.val > (wt == WT_TA ? 64u : 32u))
+                return FERHAL_E_OUT_OF_RANGE;
+            if (wt == WT_MC) {
+                if (read_head(&c, &el, 2))
+                    return FERHAL_E_MALFORMED;
+                if (el.major != 0u)
+                    return FERHAL_E_WRONG_TYPE;
+                if (el.val > 0xFFFFFFu)
+                    return FERHAL_E_OUT_OF_RANGE;
+            }
+        }
+        return (it.val < 1u || it.val > 16u) ? FERHAL_E_OUT_OF_RANGE : FERHAL_OK;
     default:
         want = wt == WT_U4 ? 4u : 8u;
         if (it.major != 4u || it.val != want)
