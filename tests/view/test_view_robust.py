@@ -17,9 +17,9 @@ import cbor2
 import cv2
 import numpy as np
 import pytest
-from ferhal.protocol import Encoding, Expression, ExpressionMessage, FrameMessage, StatusMessage, now_us
 
 import ferhal
+from ferhal.protocol import Encoding, Expression, ExpressionMessage, FrameMessage, StatusMessage, now_us
 
 DROPS_JS = "const d = document.getElementById('drops'); return [+d.dataset.total, d.textContent];"
 ICUB_M_JS = """
@@ -195,7 +195,7 @@ def test_beyond_loopback_needs_a_token() -> None:
     assert r.stderr.count("\n") == 1 and "--token" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_a_port_in_use_is_a_usage_error(setup) -> None:
+def test_a_port_in_use_is_a_usage_error(setup, tmp_path) -> None:
     broker, _bus, view = setup
     _p, url = view("--broker", broker.url)
     port = url.rsplit(":", 1)[1].strip("/")
@@ -203,7 +203,7 @@ def test_a_port_in_use_is_a_usage_error(setup) -> None:
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "in use" in r.stderr and r.stderr.count("\n") == 1, r.stderr
     r = subprocess.run([sys.executable, "-m", "ferhal.cli", "demo", "--view", "--view-port", port, "--seconds", "5",
-                        "-q"], capture_output=True, text=True, timeout=120)
+                        "-q", "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "in use" in r.stderr, r.stderr
 
 
