@@ -1,7 +1,7 @@
 """What a robot shows, on the bus: a retained expression on ``ferhal/shown/<robot>`` with keys 19/24/25.
 
 Drivers report what they last sent with ``last_shown()`` (a :class:`Shown`); this module turns that
-and the expression that caused it into the message (PROTOCOL.md §1, "What a robot shows").
+and the expression that caused it into the message (docs/PROTOCOL.md §1, "What a robot shows").
 """
 
 from __future__ import annotations

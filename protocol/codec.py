@@ -30,7 +30,7 @@ FIELDS: dict[Kind, tuple[tuple[int, str, str, bool], ...]] = {
         (16, "face", "u4", False),
         (17, "frame", "u", False),
         (18, "raw", "u", False),
-        # what a robot shows (ferhal/shown/<robot>, PROTOCOL.md §1): optional, ignored by older decoders
+        # what a robot shows (ferhal/shown/<robot>, docs/PROTOCOL.md §1): optional, ignored by older decoders
         (19, "commands", "ta", False),
         (24, "colours", "mc", False),
         (25, "shown_at", "u", False),

@@ -223,6 +223,9 @@ class Bus:
         self._match_cache: dict[str, list[Subscription]] = {}
         self._cache_bytes = 0
         self._refusals = 0
+        #: called as fn(topic, size, reason) for each payload a subscription matched but the bus dropped
+        #: (over its topic's size limit, or undecodable), so a tool can say what it did not get
+        self.drop_listeners: list[Callable[[str, int, str], None]] = []
         #: SUBSCRIBE packet id -> its filters, and each filter's QoS as the broker granted it
         self._sub_filters: OrderedDict[int, list[str]] = OrderedDict()
         self._granted: dict[str, int] = {}
@@ -662,6 +665,7 @@ class Bus:
             if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
                 log.warning("dropped %d bytes on %r: over the topic's limit of %d bytes [%d refused so far]",
                             len(payload), topic, limit, n)
+            self._tell_drop(topic, len(payload), f"oversize payload ({len(payload)} bytes > {limit})")
             return
         decoded: Any = None
         if any(not s.raw for s in subs):
@@ -692,6 +696,14 @@ class Bus:
             n = self._counts["undecodable"]
         if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
             log.warning("undecodable payload (%d bytes) on %s: %s [%d so far]", size, topic, reason, n)
+        self._tell_drop(topic, size, f"undecodable: {reason}")
+
+    def _tell_drop(self, topic: str, size: int, reason: str) -> None:
+        for fn in list(self.drop_listeners):
+            try:
+                fn(topic, size, reason)
+            except Exception as exc:  # a listener's bug must not stop the network thread
+                log.debug("drop listener failed: %s", exc)
 
     def _call(self, sub: Subscription, topic: str, message: Any, retain: bool = False) -> None:
         try:

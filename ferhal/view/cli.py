@@ -104,6 +104,8 @@ def _attach(bus: Any, state: Any) -> None:
 
     for pattern in PATTERNS:
         bus.subscribe(pattern, state.ingest, raw=True)
+    # what the bus client drops before the view sees it (over a topic's size limit) is said on the page too
+    bus.drop_listeners.append(lambda topic, _size, reason: state.drop(reason, topic))
 
 
 def start_view(broker: str, host: str = "127.0.0.1", port: int = DEFAULT_PORT, token: str | None = None,

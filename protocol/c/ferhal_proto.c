@@ -496,16 +496,17 @@ typedef struct {
     uint8_t required;
 } field;
 
-/* WT_TA, WT_MC: what a robot shows (keys 19 and 24, PROTOCOL.md section 1); checked, not stored */
+/* WT_TA, WT_MC: what a robot shows (keys 19 and 24, docs/PROTOCOL.md section 1); checked, not stored */
 enum { WT_U, WT_F, WT_FS, WT_T, WT_B, WT_U8, WT_F8, WT_U4, WT_TA, WT_MC };
 
 static const field FIELDS[] = {
     {1, 0, WT_U, 1}, {2, 0, WT_U, 1}, {3, 0, WT_T, 1},
     {10, 1, WT_U, 1}, {11, 1, WT_F, 0}, {12, 1, WT_U8, 0}, {13, 1, WT_F8, 0}, {14, 1, WT_FS, 0},
     {15, 1, WT_F, 0}, {16, 1, WT_U4, 0}, {17, 1, WT_U, 0}, {18, 1, WT_U, 0},
-    {19, 1, WT_TA, 0}, {24, 1, WT_MC, 0}, {25, 1, WT_U, 0},
     {20, 2, WT_U, 1}, {21, 2, WT_U, 1}, {22, 2, WT_U, 1}, {23, 2, WT_B, 1},
     {30, 3, WT_U, 1}, {31, 3, WT_T, 0},
+    /* what a robot shows (expressions): after the others, so FIELD_AT's older indices stay */
+    {19, 1, WT_TA, 0}, {24, 1, WT_MC, 0}, {25, 1, WT_U, 0},
 };
 #define NFIELDS (sizeof FIELDS / sizeof FIELDS[0])
 
@@ -519,7 +520,7 @@ static const uint32_t REQUIRED[4] = {
 
 /* FIELDS' index + 1 for each key below NKNOWN (0: not a field), so lookups take no search. */
 static const uint8_t FIELD_AT[NKNOWN] = {
-    0, 1, 2, 3, 0, 0, 0, 0, 0, 0, 4, 5, 6, 7, 8, 9, 10, 11, 12, 0, 13, 14, 15, 16, 0, 0, 0, 0, 0, 0, 17, 18,
+    0, 1, 2, 3, 0, 0, 0, 0, 0, 0, 4, 5, 6, 7, 8, 9, 10, 11, 12, 19, 13, 14, 15, 16, 20, 21, 0, 0, 0, 0, 17, 18,
 };
 
 static const field *field_for(unsigned key, unsigned kind)

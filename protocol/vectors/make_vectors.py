@@ -121,7 +121,7 @@ ACCEPTED = [
 ]
 
 
-# What a robot shows (PROTOCOL.md §1, keys 19, 24, 25): valid messages with the optional keys a
+# What a robot shows (docs/PROTOCOL.md §1, keys 19, 24, 25): valid messages with the optional keys a
 # decoder of protocol v1 before them does not know. "older" is what such a decoder gives (the
 # same message without those keys); extensions.json is kept apart from valid.json because
 # encoders that predate the keys (the C codec) cannot produce these bytes, only read them.
@@ -259,7 +259,7 @@ INVALID = [
     ("detail-bytes", enc(with_(S, k31=b"x")), "wrong-type", "detail is a text string"),
     ("too-many-unknown-keys", enc(with_keys(E, range(64, 97))), "too-many-unknown-keys",
      "at most 32 keys a decoder does not know"),
-    ("too-many-unknown-small-keys", enc(with_keys(E, [*range(4, 10), 19, *range(24, 30), *range(32, 52)])),
+    ("too-many-unknown-small-keys", enc(with_keys(E, [*range(4, 10), *range(26, 30), *range(32, 55)])),
      "too-many-unknown-keys", "unused keys below 32 count as unknown too"),
     ("nested-map-33-pairs", enc(with_(E, k64={k: 0 for k in range(33)})), "too-many-unknown-keys",
      "a nested map holds at most 32 pairs"),

@@ -1,4 +1,4 @@
-"""The C codec checks keys 19, 24 and 25 like the Python codec but keeps no fields for them (PROTOCOL.md §1)."""
+"""The C codec checks keys 19, 24 and 25 like the Python codec but keeps no fields for them (docs/PROTOCOL.md §1)."""
 
 from __future__ import annotations
 

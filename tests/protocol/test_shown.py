@@ -1,4 +1,4 @@
-"""What a robot shows (PROTOCOL.md §1, keys 19, 24, 25): vectors, CDDL, and readers that predate the keys."""
+"""What a robot shows (docs/PROTOCOL.md §1, keys 19, 24, 25): vectors, CDDL, and readers that predate the keys."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def test_shown_vector_matches_cddl(vec: dict) -> None:
 
 
 def test_spec_example_of_the_icub_shown_message() -> None:
-    """PROTOCOL.md's example: Happy shown on the iCub, L02 R02 M0B S70, 41.25 ms after capture."""
+    """docs/PROTOCOL.md's example: Happy shown on the iCub, L02 R02 M0B S70, 41.25 ms after capture."""
     m = ExpressionMessage(source="icub", seq=3, stamp=1700000000000000, category=Expression.HAPPY,
                           commands=("L02", "R02", "M0B", "S70"), shown_at=1700000000041250)
     assert encode(m).hex(" ") == (

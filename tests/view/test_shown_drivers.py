@@ -1,4 +1,4 @@
-"""ferhal-drive publishes, retained, what each robot shows on ferhal/shown/<robot> (PROTOCOL.md §1)."""
+"""ferhal-drive publishes, retained, what each robot shows on ferhal/shown/<robot> (docs/PROTOCOL.md §1)."""
 
 from __future__ import annotations
 
@@ -67,7 +67,7 @@ def test_icub_driver_publishes_the_board_commands_it_shows(broker, tmp_path: Pat
         bus = closing(ferhal.connect(broker.url, node="shown-test"))
         got, lock = _watch(bus)
         m = _show_until_shown(bus, "icub", Expression.HAPPY, got, lock)
-        # HARDWARE.md §2: Happy is hap on L, R, M, S = 02 02 0B 70
+        # docs/HARDWARE.md §2: Happy is hap on L, R, M, S = 02 02 0B 70
         assert m.source == "icub" and m.commands == ("L02", "R02", "M0B", "S70") and m.frame == 42
         assert m.shown_at is not None and m.shown_at >= m.stamp
         assert mock.state.codes == {"L": 0x02, "R": 0x02, "M": 0x0B, "S": 0x70}
@@ -102,7 +102,7 @@ def test_pepper_driver_publishes_the_colour_of_each_group(broker, naoqi: NaoqiLe
         bus = closing(ferhal.connect(broker.url, node="shown-test"))
         got, lock = _watch(bus)
         m = _show_until_shown(bus, "pepper", Expression.SURPRISE, got, lock)
-        # HARDWARE.md §3: Surprise is orange 0xFF8000, on the eyes and the shoulders
+        # docs/HARDWARE.md §3: Surprise is orange 0xFF8000, on the eyes and the shoulders
         assert m.colour_map == {"FaceLeds": 0xFF8000, "ChestLeds": 0xFF8000}
         assert m.commands == ("fadeRGB FaceLeds 0xFF8000 0", "fadeRGB ChestLeds 0xFF8000 0")
         deadline = time.monotonic() + 10

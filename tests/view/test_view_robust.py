@@ -74,7 +74,7 @@ def test_bad_frames_statuses_and_floods_are_dropped_and_said(setup, browser, pol
     bus.publish("ferhal/frames/cam0", FrameMessage(source="cam0", width=4, height=4, encoding=Encoding.JPEG,
                                                    data=b"not a jpeg at all"))
     huge = cbor2.dumps({0: 3, 1: 0, 2: now_us(), 3: "big", 30: 1, 31: "x" * 300}, canonical=True)
-    bus.publish("ferhal/status/big", huge, retain=False)  # detail over the 256 bytes of PROTOCOL.md
+    bus.publish("ferhal/status/big", huge, retain=False)  # detail over the 256 bytes of docs/PROTOCOL.md
     bus.publish("ferhal/status/bigger", b"\x00" * 10_000)  # over the 4 KiB limit for statuses
     total, text = poll(lambda: (d := browser.execute_script(DROPS_JS))[0] >= 4 and d, 10, "four drops reported")
     assert "undecodable" in text and "not an image" in text and "oversize" in text and "detail" in text

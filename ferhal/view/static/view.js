@@ -3,7 +3,7 @@
 "use strict";
 
 const CATEGORIES = ["neutral", "happy", "sad", "surprise", "fear", "disgust", "anger", "contempt"];
-// one colour per category for the timeline (the Pepper palette of HARDWARE.md, neutral grey)
+// one colour per category for the timeline (the Pepper palette of docs/HARDWARE.md, neutral grey)
 const CAT_COLOUR = {neutral: "#bbbbbb", happy: "#00ff00", sad: "#3060ff", surprise: "#ff8000",
                     fear: "#ffff00", disgust: "#ff00ff", anger: "#ff0000", contempt: "#00ffff"};
 const SVGNS = "http://www.w3.org/2000/svg";
@@ -94,7 +94,7 @@ function onModel(m) {
 
 // ---------------------------------------------------------------- robots
 
-// iCub face board segments, HARDWARE.md §2 "What the bits light", in a 0..1 box per part.
+// iCub face board segments, docs/HARDWARE.md §2 "What the bits light", in a 0..1 box per part.
 // Eyebrows are drawn for the robot's right eyebrow (viewer's left; its inner end at x = 1).
 const BROW = {
   1: "M0.05,0.35 L0.95,0.8",              // low bar, inner end down (angry)
