@@ -132,7 +132,11 @@ def main(argv: list[str] | None = None) -> int:
             if time.monotonic() < deadline:
                 log.debug("port taken, retrying: %s", exc)
                 time.sleep(BIND_RETRY_EVERY_S)
-                broker = Broker(cfg)
+                try:
+                    broker = Broker(cfg)  # opens the store again: another broker may have taken it meanwhile
+                except ConfigError as err:
+                    print(f"ferhal-broker: {err}", file=sys.stderr)
+                    return 2
                 continue
             ports = [str(p) for p in ([cfg.port] if cfg.plain else []) + ([cfg.tls_port] if cfg.tls_enabled else [])]
             print(f"ferhal-broker: cannot listen on {cfg.host}:{' or '.join(ports)}: address already in use "

@@ -7,7 +7,9 @@ acknowledged between two commits never touches the disk. In ``sync`` mode the ca
 
 from __future__ import annotations
 
+import fcntl
 import logging
+import os
 import sqlite3
 import time
 from dataclasses import dataclass, field
@@ -19,6 +21,7 @@ from ferhal.errors import ConfigError
 log = logging.getLogger("ferhal.broker")
 
 FILE_NAME = "ferhal-broker.sqlite3"
+LOCK_NAME = "ferhal-broker.lock"  # held (flock) while a broker has the store open; the kernel drops it on death
 SCHEMA_VERSION = 1
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS retained(topic TEXT PRIMARY KEY, payload BLOB NOT NULL, qos INTEGER NOT NULL);
@@ -78,6 +81,39 @@ class Store:
             self.directory.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ConfigError(f"persistence path {self.directory}: cannot create ({exc.strerror or exc})") from exc
+        self._lock_fd = self._lock()
+        try:
+            self._open()
+        except BaseException:
+            self._release()
+            raise
+
+    def _lock(self) -> int:
+        """An exclusive lock on the store folder: two brokers would load and overwrite each other's sessions."""
+        lock = self.directory / LOCK_NAME
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o600)
+        except OSError as exc:
+            raise ConfigError(f"persistence lock {lock}: cannot open ({exc.strerror or exc})") from exc
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise ConfigError(f"persistence store {self.directory} is in use by another ferhal-broker: stop it, "
+                              "or give this one its own folder") from None
+        return fd
+
+    def _release(self) -> None:
+        db = getattr(self, "db", None)
+        if db is not None:
+            db.close()
+        if self._lock_fd >= 0:
+            os.close(self._lock_fd)  # closing the descriptor drops the flock
+            self._lock_fd = -1
+
+    def _open(self) -> None:
+        """Open (or create) the SQLite file and the in-memory change lists; ConfigError when it is unusable."""
+        max_bytes, mode = self.max_bytes, self.mode
         try:
             self.db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             self.db.execute("PRAGMA journal_mode=WAL")
@@ -257,4 +293,4 @@ class Store:
             self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
         except sqlite3.Error:
             pass
-        self.db.close()
+        self._release()

@@ -341,3 +341,27 @@ def test_store_writes_only_what_is_still_owed_at_commit(tmp_path: Path) -> None:
     assert db.execute("SELECT count(*) FROM msgs").fetchone() == (0,)
     db.close()
     store.close()
+
+
+def test_a_store_in_use_by_another_broker_is_one_line_exit_2(restartable, tmp_path: Path) -> None:
+    """Two brokers on one store folder would each load the other's sessions and write over them: the second
+    is refused before it serves, while the first keeps the store (and a restart after it ends opens it)."""
+    first = restartable()
+    first.start()
+    pub = Paho(first.port)
+    pub.connect()
+    t = uid("lock")
+    pub.publish(t, b"first", qos=1, retain=True)
+    pub.disconnect()
+    res = subprocess.run(broker_command() + ["--persistence", str(tmp_path / "store"), "--port", "0"],
+                         capture_output=True, text=True, timeout=30)
+    assert res.returncode == 2, res.stderr
+    assert "in use by another ferhal-broker" in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert first.proc is not None and first.proc.alive()
+    first.stop(signal.SIGKILL)  # the kernel lets go of a dead broker's lock
+    first.start()
+    c = Paho(first.port)
+    c.connect()
+    c.subscribe((t, 1))
+    assert c.expect(1)[0].payload == b"first"
+    c.disconnect()
