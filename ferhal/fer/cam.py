@@ -22,7 +22,7 @@ from ferhal import ConfigError, FerhalError
 from ferhal.bus.cli import add_common_arguments, setup_logging
 from ferhal.bus.topics import check_topic
 from ferhal.clihelp import finish
-from ferhal.protocol import Encoding, FrameMessage, State, next_seq, now_us
+from ferhal.protocol import Encoding, FrameMessage, ProtocolError, State, next_seq, now_us
 from ferhal.protocol.messages import check_source
 
 log = logging.getLogger("ferhal.cam")
@@ -68,7 +68,8 @@ def _capture(spec: str | int, loop: bool) -> Iterator[np.ndarray]:
 
     cap = cv2.VideoCapture(spec)
     if not cap.isOpened():
-        raise ConfigError(f"source {spec!r}: OpenCV cannot open it (no such camera, file or stream)")
+        # not a ConfigError: a camera not plugged in yet or a stream not up yet is worth retrying (exit 1)
+        raise FerhalError(f"source {spec!r}: OpenCV cannot open it (no such camera, file or stream)")
     return _read(cap, loop and isinstance(spec, str) and Path(spec).is_file())
 
 
@@ -250,7 +251,10 @@ def main(argv: list[str] | None = None) -> int:
         repeat = max(1, round(args.hold * args.fps)) if images else 1
         frames = open_source(args.source, loop=args.loop, repeat=repeat)
         bus = ferhal.connect(args.broker, node=args.node or f"cam-{args.camera}")
-    except (FerhalError, OSError, ImportError) as exc:
+    except (ConfigError, ProtocolError) as exc:  # a bad option, topic or source: exit 2, never worth restarting
+        print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
+        return 2
+    except (FerhalError, OSError, ImportError) as exc:  # no broker, no camera (yet): a runtime failure
         print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
         return 1
     for sig in (signal.SIGINT, signal.SIGTERM):

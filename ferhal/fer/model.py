@@ -116,10 +116,9 @@ def load_model(name: str | Path = "default", threads: int = 1) -> Model:
     path = resolve(name)
     if not path.is_file():
         raise ModelError(f"model {str(name)!r}: no such file {path}")
+    options = session_options(threads)  # a bad thread count is the caller's error, not the file's
     try:
-        sess = ort.InferenceSession(
-            str(path), sess_options=session_options(threads), providers=["CPUExecutionProvider"]
-        )
+        sess = ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
     except Exception as exc:
         raise ModelError(f"model {path}: onnxruntime cannot load it: {exc}") from None
     props = dict(sess.get_modelmeta().custom_metadata_map)

@@ -15,7 +15,8 @@ import time
 from collections import Counter, deque
 from typing import Any
 
-from ferhal import FerhalError
+from ferhal import ConfigError, FerhalError
+from ferhal.bus import BusError
 from ferhal.bus.cli import add_common_arguments, setup_logging
 from ferhal.bus.topics import check_pattern, check_topic
 from ferhal.clihelp import finish
@@ -218,6 +219,8 @@ def main(argv: list[str] | None = None) -> int:
         check_source(source)
         if not 0 < args.status_interval < float("inf"):
             raise FerhalError(f"--status-interval {args.status_interval}: must be a finite number of seconds > 0")
+        if args.threads < 1:
+            raise ConfigError(f"--threads {args.threads}: must be >= 1")
         cv2.setNumThreads(args.threads)
         detector = DetectorConfig(kind=args.detector, detect_width=args.detect_width)
         recognizer = Recognizer.load(args.model, threads=args.threads, detector=detector, align=args.align)
@@ -229,9 +232,12 @@ def main(argv: list[str] | None = None) -> int:
             no_face_warning=args.no_face_warning,
         )
         bus = ferhal.connect(args.broker, node=args.node)
-    except (FerhalError, OSError, ImportError) as exc:
+    except (BusError, OSError, ImportError) as exc:  # no broker (yet), a file it cannot read: a runtime failure
         print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
         return 1
+    except FerhalError as exc:  # a bad option, topic, source or model: exit 2, never worth restarting
+        print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

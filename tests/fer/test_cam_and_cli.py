@@ -128,10 +128,14 @@ FACE = str(Path(__file__).resolve().parents[2] / "ferhal" / "data" / "faces" / "
         (["ferhal.fer.node", "--source", "ESR9"], "key 3 (source)"),
         (["ferhal.fer.node", "--status-interval", "nan"], "--status-interval nan"),
         (["ferhal.fer.node", "--status-interval", "-1"], "--status-interval -1"),
+        (["ferhal.fer.node", "--model", "/nonexistent/fer.onnx"], "no such file"),
+        (["ferhal.fer.node", "--threads", "0"], "--threads 0: must be >= 1"),
+        (["ferhal.fer.node", "--detect-width", "-1"], "detect_width=-1"),
     ],
 )
 def test_bad_topics_and_sources_refuse_to_start(argv, rule):
-    # they used to start, then die at the first frame (or face) with "stopping: ..."
+    # they used to start, then die at the first frame (or face) with "stopping: ..."; a configuration error
+    # is exit 2 (DECISIONS), which `ferhal run` reports once instead of restarting the node for ever
     import socket
 
     with socket.socket() as s:  # a port where no broker listens: the check must come first
@@ -139,6 +143,31 @@ def test_bad_topics_and_sources_refuse_to_start(argv, rule):
         url = f"mqtt://127.0.0.1:{s.getsockname()[1]}"
     proc = subprocess.run([sys.executable, "-m", *argv, "--broker", url], capture_output=True, text=True,
                           timeout=60)
-    assert proc.returncode == 1, proc.stderr
+    assert proc.returncode == 2, proc.stderr
     assert "cannot start" in proc.stderr and rule in proc.stderr, proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert "cannot load it" not in proc.stderr  # a bad option is not a broken model file
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+@pytest.mark.parametrize("module", ["ferhal.fer.cam", "ferhal.fer.node"])
+def test_unreachable_broker_at_start_is_a_runtime_failure(module):
+    """No broker is exit 1 (the supervisor retries it), unlike the configuration errors above."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        url = f"mqtt://127.0.0.1:{s.getsockname()[1]}"
+    argv = [FACE] if module.endswith("cam") else []
+    proc = subprocess.run([sys.executable, "-m", module, *argv, "--broker", url], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 1, proc.stderr
+    assert "cannot start" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_a_camera_that_cannot_be_opened_yet_is_a_runtime_failure(free_port):
+    """A stream that is not up (or a camera not plugged in) may come: exit 1, retried by the supervisor."""
+    port = free_port()
+    proc = subprocess.run([sys.executable, "-m", "ferhal.fer.cam", f"http://127.0.0.1:{port}/none.mjpg",
+                           "--broker", f"mqtt://127.0.0.1:{port}"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1, proc.stderr
+    assert "OpenCV cannot open it" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
