@@ -146,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
             check_pattern(t)
         if not 0 < args.interval < float("inf"):  # nan would spin the --stats loop with zero timeouts
             raise ConfigError(f"--interval {args.interval} must be a finite number of seconds > 0")
+        if args.count < 0:
+            raise ConfigError(f"--count {args.count}: must be 0 (never) or more messages")
         bus = connect(args.broker)
     except ConfigError as exc:
         fail(PROG, exc)
