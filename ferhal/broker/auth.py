@@ -15,6 +15,7 @@ import base64
 import hashlib
 import hmac
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,6 +67,7 @@ def hash_password(password: bytes, n: int = SCRYPT_N, r: int = SCRYPT_R, p: int 
 
 # A name holding one of these would widen a %u / %c ACL pattern into a wildcard (CVE-2017-7650 class).
 PATTERN_UNSAFE = frozenset("+#/")
+_SUBST = re.compile("%[uc]")
 
 
 def _check_user(user: str) -> None:
@@ -193,15 +195,15 @@ class Acl:
     def _expand(pattern: str, username: str | None, client_id: str) -> str | None:
         """The pattern with %u / %c substituted; None (the pattern is denied) when the name it needs is
         missing or holds '+', '#' or '/', which would turn the pattern into a wider filter."""
-        if "%u" in pattern:
-            if username is None or PATTERN_UNSAFE.intersection(username):
-                return None
-            pattern = pattern.replace("%u", username)
-        if "%c" in pattern:
-            if PATTERN_UNSAFE.intersection(client_id):
-                return None
-            pattern = pattern.replace("%c", client_id)
-        return pattern
+        if "%u" in pattern and (username is None or PATTERN_UNSAFE.intersection(username)):
+            return None
+        if "%c" in pattern and PATTERN_UNSAFE.intersection(client_id):
+            return None
+        if "%" not in pattern:
+            return pattern
+        names = {"%u": username, "%c": client_id}
+        # one pass: a name holding "%c" or "%u" stays literal text, never substituted again
+        return _SUBST.sub(lambda m: names[m.group(0)] or "", pattern)
 
     def can_publish(self, username: str | None, client_id: str, topic: str) -> bool:
         """True when the user may publish to ``topic``."""

@@ -108,6 +108,17 @@ def test_client_id_with_slash_cannot_reach_deeper() -> None:
     assert plain.can_publish(None, "#", "lab/a") and plain.can_subscribe(None, "+", "lab/#")
 
 
+def test_substituted_text_is_not_substituted_again() -> None:
+    """A user name holding '%c' (or a client id holding '%u') is literal text: one pass over the pattern, as
+    mosquitto's ACL substitution does, so user 'eve%c' with client id 'x' is not user 'evex'."""
+    acl = Acl({}, AclRule(publish=["home/%u/#", "dev/%c/%u"], subscribe=["home/%u/#"]), None)
+    assert acl.can_publish("eve%c", "x", "home/eve%c/a")
+    assert not acl.can_publish("eve%c", "x", "home/evex/a")
+    assert not acl.can_subscribe("eve%c", "x", "home/evex/#")
+    assert acl.can_publish("bob", "id%u", "dev/id%u/bob")
+    assert not acl.can_publish("bob", "id%u", "dev/idbob/bob")
+
+
 @pytest.mark.parametrize("user", ["+", "#", "a/b", "al+ce", "bo#"])
 def test_passwd_refuses_wildcard_user_names(tmp_path: Path, user: str) -> None:
     f = tmp_path / "users"
