@@ -55,9 +55,13 @@ def test_pub_topic_and_no_retain(broker, closing) -> None:
     assert msg.state is State.ONLINE and msg.source == "probe" and msg.detail is None
     later = closing(ferhal.connect(broker.url))
     stored: queue.Queue = queue.Queue()
-    later.subscribe("lab/test", lambda t, m: stored.put(m))
-    with pytest.raises(queue.Empty):  # --no-retain: nothing kept for a later subscriber
-        stored.get(timeout=1.0)
+    later.subscribe("lab/test", lambda t, m, retained: stored.put((m, retained)), with_retain=True)
+    # The positive control: a retained message is sent on SUBSCRIBE, before what this connection publishes
+    # after it, so the first message to arrive is the fence exactly when --no-retain kept nothing.
+    fence = StatusMessage(state=State.OFFLINE, detail="fence", source="fence")
+    assert later.publish("lab/test", fence, qos=1)
+    first, retained = stored.get(timeout=10)
+    assert (first.detail, retained) == ("fence", False), (first, retained)
 
 
 @pytest.mark.parametrize(("args", "says"), [
