@@ -75,12 +75,15 @@ def test_flood_of_new_topics_does_not_stall_a_connect(ferhal_factory) -> None:
     for start in range(0, 2000, 500):
         sub.send_packet(codec.Subscribe(1 + start, filters[start : start + 500]))
         assert isinstance(sub.read(), codec.Suback)
+    sub.send_packet(codec.Subscribe(9999, [("w/0/0", 0)]))  # ...but this one: the flood's first message
+    assert isinstance(sub.read(), codec.Suback)
     flooder = Raw(b.port)
     flooder.connect(uid("flood"))
     blob = b"".join(codec.encode(codec.Publish(f"w/{i % 2000}/{i}", b"p", qos=0)) for i in range(60000))
     t = threading.Thread(target=flooder.send, args=(blob,), daemon=True)
     t.start()
-    time.sleep(0.05)  # the flood is being routed
+    first = sub.read(timeout=30)  # the positive control: the flood is being routed before the CONNECTs
+    assert isinstance(first, codec.Publish) and first.topic == "w/0/0", first
     worst = 0.0
     for _ in range(3):
         start = time.monotonic()
