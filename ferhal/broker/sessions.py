@@ -137,19 +137,28 @@ class Session:
 class SubscriptionIndex:
     """Filters -> {client id: granted QoS}: a subscription tree, with a cache of recent topics' results."""
 
+    #: cached topics at most, and client entries over all of them (a result can name every client)
+    MAX_CACHED_TOPICS = 10_000
+    MAX_CACHED_ENTRIES = 100_000
+
     def __init__(self) -> None:
         self._tree = SubscriptionTree()
         self._cache: dict[str, dict[str, int]] = {}
+        self._cached = 0  # client entries in the cache
+
+    def _clear(self) -> None:
+        self._cache.clear()
+        self._cached = 0
 
     def add(self, topic_filter: str, client_id: str, qos: int) -> None:
         """Add or replace one client's subscription."""
         self._tree.add(topic_filter, client_id, qos)
-        self._cache.clear()
+        self._clear()
 
     def remove(self, topic_filter: str, client_id: str) -> bool:
         """Remove a subscription; True when it existed."""
         if self._tree.remove(topic_filter, client_id):
-            self._cache.clear()
+            self._clear()
             return True
         return False
 
@@ -159,9 +168,10 @@ class SubscriptionIndex:
         if hit is not None:
             return hit
         out = self._tree.match(topic)
-        if len(self._cache) > 10_000:
-            self._cache.clear()
+        if len(self._cache) >= self.MAX_CACHED_TOPICS or self._cached + len(out) > self.MAX_CACHED_ENTRIES:
+            self._clear()
         self._cache[topic] = out
+        self._cached += len(out)
         return out
 
     def __len__(self) -> int:

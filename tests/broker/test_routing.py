@@ -127,3 +127,22 @@ def test_fan_out_flood_is_routed_in_slices(ferhal_factory) -> None:
     for r in [*subs, flooder]:
         r.close()
     assert took < 1.0, f"CONNACK took {took:.2f} s during the fan-out flood"
+
+
+def test_match_cache_is_bounded_by_what_it_holds_not_by_topics() -> None:
+    """The cache of recent topics' results counted topics only: with 300 clients on '#', 10,000 new topics
+    kept 3 million client entries (about 100 MB). It is bounded by the entries it holds."""
+    import tracemalloc
+
+    idx = SubscriptionIndex()
+    for i in range(300):
+        idx.add("#", f"client-{i}", 0)
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        for i in range(10_000):
+            assert len(idx.match(f"flood/{i}")) == 300
+        held = tracemalloc.get_traced_memory()[0] - base
+    finally:
+        tracemalloc.stop()
+    assert held < 16 * 1024 * 1024, f"{held / 1e6:.0f} MB held by the match cache"
