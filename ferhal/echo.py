@@ -61,11 +61,16 @@ class Rates:
         self.size: dict[str, int] = defaultdict(int)
         self.bad: dict[str, int] = defaultdict(int)
         self.retained: dict[str, int] = defaultdict(int)
+        self.rows: set[str] = set()  # the topics counted this period (live or retained)
 
     def _row(self, topic: str) -> str:
-        known = topic in self.count or topic in self.retained
-        if not known and len(set(self.count) | set(self.retained)) >= self.max_topics:
+        """The row ``topic`` is counted in; O(1) per message (a set of both tables was built per message)."""
+        if topic in self.rows:
+            return topic
+        if len(self.rows) >= self.max_topics:
+            self.rows.add(OTHER)
             return OTHER
+        self.rows.add(topic)
         return topic
 
     def add(self, topic: str, size: int, ok: bool, retained: bool = False) -> None:
