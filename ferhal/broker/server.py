@@ -515,6 +515,16 @@ class Connection(asyncio.Protocol):
         if b.authenticator is not None:
             auth = b.authenticator
             if auth.needs_hash(c.username, c.password):
+                # It sent a whole CONNECT: no longer one of the idle pending sockets a new one may evict.
+                # Password checks in flight are bounded on their own (each is a scrypt off the loop).
+                if b.authenticating >= b.config.max_pending:
+                    b.stats.connections_refused += 1
+                    self._refuse(ConnackCode.SERVER_UNAVAILABLE,
+                                 f"{b.config.max_pending} password checks already running")
+                    return
+                b.pending.pop(self, None)
+                b.authenticating += 1
+                log.debug("%s: CONNECT as %r: checking the password", self.peer, c.username)
                 self.busy = True
                 if self.transport is not None:
                     self.transport.pause_reading()
@@ -528,6 +538,7 @@ class Connection(asyncio.Protocol):
         self._accept(c)
 
     def _auth_done(self, c: codec.Connect, fut: asyncio.Future[int]) -> None:
+        self.broker.authenticating -= 1
         self.busy = False
         if self.closing or self.transport is None or self.transport.is_closing():
             return
@@ -693,6 +704,7 @@ class Broker:
         self.connections: set[Connection] = set()
         self.pending: dict[Connection, None] = {}  # not yet CONNECTed, oldest first
         self.n_connected = 0
+        self.authenticating = 0  # CONNECTs whose password check runs (bounded by max_pending too)
         self.dirty: list[Connection] = []  # connections with output queued in this batch
         self.flush_pending = False  # a flush_dirty is scheduled with call_soon
         self.stats = Stats()

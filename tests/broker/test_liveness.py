@@ -9,7 +9,7 @@ import socket
 import time
 
 import pytest
-from broker_helpers import Raw, uid
+from broker_helpers import Raw, uid, wait_for
 
 from ferhal.broker import codec
 
@@ -162,3 +162,50 @@ def test_pending_connection_cannot_announce_a_huge_connect(ferhal_factory) -> No
     assert ok.connect(uid("ok")).return_code == 0  # a real CONNECT is not affected
     for c in (r, ok):
         c.close()
+
+
+def test_idle_sockets_do_not_evict_a_client_whose_password_is_being_checked(ferhal_factory, tmp_path) -> None:
+    """A client that sent its CONNECT is no longer "pending": while its scrypt check runs (about 0.1 s),
+    max_pending newer idle sockets used to close it as the oldest pending connection."""
+    from ferhal.broker.auth import set_password
+
+    users = tmp_path / "users.txt"
+    set_password(users, "alice", "wonderland")
+    b = ferhal_factory(f'[auth]\nusers_file = "{users.name}"\n\n[limits]\nmax_pending = 8\n')
+    idle: list[socket.socket] = []
+    r = Raw(b.port)
+    try:
+        r.send_packet(codec.Connect(client_id=uid("auth"), keep_alive=30, username="alice", password=b"wonderland"))
+        wait_for(lambda: "'alice': checking the password" in b.log_text(), what="the password check to start")
+        for _ in range(40):  # five times max_pending, opened while the password check runs
+            idle.append(socket.create_connection(("127.0.0.1", b.port), timeout=10))
+        assert r.read() == codec.Connack(0, False)
+        assert "connections without CONNECT, closing the oldest" in b.log_text()  # the idle ones were evicted
+    finally:
+        r.close()
+        for s in idle:
+            s.close()
+
+
+def test_password_checks_in_flight_are_bounded(ferhal_factory, tmp_path) -> None:
+    """A CONNECT being authenticated leaves the pending set, so checks in flight have their own bound
+    (max_pending): beyond it CONNACK 0x03, instead of an unbounded queue of scrypt jobs."""
+    from ferhal.broker.auth import hash_password
+
+    slow = hash_password(b"wonderland", n=1 << 16)  # about four times the default cost: a check that lasts
+    (tmp_path / "users.txt").write_text(f"alice:{slow.format()}\n")
+    b = ferhal_factory('[auth]\nusers_file = "users.txt"\n\n[limits]\nmax_pending = 1\n')
+    first = Raw(b.port)
+    second = None
+    try:
+        first.send_packet(codec.Connect(client_id=uid("a1"), keep_alive=30, username="alice", password=b"wonderland"))
+        wait_for(lambda: "'alice': checking the password" in b.log_text(), what="the first password check")
+        second = Raw(b.port)  # the only pending connection now: the first one is being authenticated
+        second.send_packet(codec.Connect(client_id=uid("a2"), keep_alive=30, username="alice", password=b"guess"))
+        assert second.read() == codec.Connack(3, False)
+        assert first.read() == codec.Connack(0, False)
+        assert "1 password checks already running" in b.log_text()
+    finally:
+        first.close()
+        if second is not None:
+            second.close()
