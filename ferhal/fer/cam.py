@@ -68,8 +68,7 @@ def _capture(spec: str | int, loop: bool) -> Iterator[np.ndarray]:
 
     cap = cv2.VideoCapture(spec)
     if not cap.isOpened():
-        # not a ConfigError: a camera not plugged in yet or a stream not up yet is worth retrying (exit 1)
-        raise FerhalError(f"source {spec!r}: OpenCV cannot open it (no such camera, file or stream)")
+        raise ConfigError(f"source {spec!r}: OpenCV cannot open it (no such camera, file or stream)")
     return _read(cap, loop and isinstance(spec, str) and Path(spec).is_file())
 
 
@@ -254,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ProtocolError) as exc:  # a bad option, topic or source: exit 2, never worth restarting
         print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
         return 2
-    except (FerhalError, OSError, ImportError) as exc:  # no broker, no camera (yet): a runtime failure
+    except (FerhalError, OSError, ImportError) as exc:  # no broker (yet): a runtime failure
         print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
         return 1
     for sig in (signal.SIGINT, signal.SIGTERM):

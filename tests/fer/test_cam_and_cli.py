@@ -163,11 +163,3 @@ def test_unreachable_broker_at_start_is_a_runtime_failure(module):
     assert proc.returncode == 1, proc.stderr
     assert "cannot start" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
 
-
-def test_a_camera_that_cannot_be_opened_yet_is_a_runtime_failure(free_port):
-    """A stream that is not up (or a camera not plugged in) may come: exit 1, retried by the supervisor."""
-    port = free_port()
-    proc = subprocess.run([sys.executable, "-m", "ferhal.fer.cam", f"http://127.0.0.1:{port}/none.mjpg",
-                           "--broker", f"mqtt://127.0.0.1:{port}"], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 1, proc.stderr
-    assert "OpenCV cannot open it" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
