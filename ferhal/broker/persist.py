@@ -78,7 +78,7 @@ class Store:
         self.max_bytes = max_bytes
         self.path = self.directory / FILE_NAME
         try:
-            self.directory.mkdir(parents=True, exist_ok=True)
+            self.directory.mkdir(mode=0o700, parents=True, exist_ok=True)  # a new folder is private
         except OSError as exc:
             raise ConfigError(f"persistence path {self.directory}: cannot create ({exc.strerror or exc})") from exc
         self._lock_fd = self._lock()
@@ -114,6 +114,13 @@ class Store:
     def _open(self) -> None:
         """Open (or create) the SQLite file and the in-memory change lists; ConfigError when it is unusable."""
         max_bytes, mode = self.max_bytes, self.mode
+        try:
+            # Created 0600 before SQLite opens it (its -wal and -shm files take the same mode): the store holds
+            # retained and queued payloads the ACL keeps from other users. A link planted there is refused.
+            os.close(os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o600))
+        except OSError as exc:
+            raise ConfigError(f"persistence store {self.path}: cannot open ({exc.strerror or exc}); "
+                              "move it away to start empty") from exc
         try:
             self.db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             self.db.execute("PRAGMA journal_mode=WAL")

@@ -365,3 +365,25 @@ def test_a_store_in_use_by_another_broker_is_one_line_exit_2(restartable, tmp_pa
     c.subscribe((t, 1))
     assert c.expect(1)[0].payload == b"first"
     c.disconnect()
+
+
+def test_store_files_are_private(tmp_path: Path) -> None:
+    """The store holds every retained message and queued payload: other local users must not read what the
+    ACL keeps from them (SQLite creates its files 0644 under the usual umask)."""
+    import stat
+
+    from ferhal.broker.persist import Store
+
+    old = os.umask(0o022)
+    try:
+        store = Store(tmp_path / "store", "sync", 1 << 20)
+        store.put_retained("a/b", b"secret", 1)
+        assert store.commit()
+        names = sorted(p.name for p in (tmp_path / "store").iterdir())
+        modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in (tmp_path / "store").iterdir()}
+        modes["."] = stat.S_IMODE((tmp_path / "store").stat().st_mode)
+        store.close()
+    finally:
+        os.umask(old)
+    assert "ferhal-broker.sqlite3-wal" in names, names  # the write-ahead log is checked too
+    assert all(mode & 0o077 == 0 for mode in modes.values()), {k: oct(v) for k, v in modes.items()}
