@@ -61,11 +61,16 @@ class Rates:
         self.size: dict[str, int] = defaultdict(int)
         self.bad: dict[str, int] = defaultdict(int)
         self.retained: dict[str, int] = defaultdict(int)
+        self.rows: set[str] = set()  # the topics counted this period (live or retained)
 
     def _row(self, topic: str) -> str:
-        known = topic in self.count or topic in self.retained
-        if not known and len(set(self.count) | set(self.retained)) >= self.max_topics:
+        """The row ``topic`` is counted in; O(1) per message (a set of both tables was built per message)."""
+        if topic in self.rows:
+            return topic
+        if len(self.rows) >= self.max_topics:
+            self.rows.add(OTHER)
             return OTHER
+        self.rows.add(topic)
         return topic
 
     def add(self, topic: str, size: int, ok: bool, retained: bool = False) -> None:
@@ -146,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
             check_pattern(t)
         if not 0 < args.interval < float("inf"):  # nan would spin the --stats loop with zero timeouts
             raise ConfigError(f"--interval {args.interval} must be a finite number of seconds > 0")
+        if args.count < 0:
+            raise ConfigError(f"--count {args.count}: must be 0 (never) or more messages")
         bus = connect(args.broker)
     except ConfigError as exc:
         fail(PROG, exc)
