@@ -30,6 +30,12 @@ SKIP_ALLOW: list[tuple[str, str, str]] = [
      r"(puback-too-long|pingreq-with-body)",
      r"tolerates",
      "mosquitto tolerates these packets and the spec has no MUST-close for them: checked on ferhal only"),
+    (r"tests/system/test_multihost\.py::test_broker_sigkilled_keeps_retained_with_persistence",
+     r"ferhal-broker has no --persistence yet",
+     "the broker issue (12) adds persistence; the test runs by itself once ferhal-broker has --persistence"),
+    (r"tests/system/test_(multihost|keepalive)\.py::",
+     r"multi-host tests: (network namespaces need root|this machine forbids network namespaces|the ip command)",
+     "namespaces need root and a kernel that allows them; CI runs as root (issue 13)"),
 ]
 ALLOW_ENV = "FERHAL_CI_ALLOW_SKIP"
 

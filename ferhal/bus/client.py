@@ -592,13 +592,28 @@ class Bus:
         return f"<Bus {self.url} node={self.node!r} {state}>"
 
 
+#: TCP keep-alive and TCP_USER_TIMEOUT on the broker socket (DECISIONS: a dead connection is noticed in seconds):
+#: probes after 5 s idle, every 2 s, 3 of them; data unacknowledged for 10 s ends the connection
+KEEPALIVE_OPTIONS = (("TCP_KEEPIDLE", 5), ("TCP_KEEPINTVL", 2), ("TCP_KEEPCNT", 3), ("TCP_USER_TIMEOUT", 10_000))
+
+
 def _no_delay(client: mqtt.Client, userdata: Any, sock: Any) -> None:
-    """Turn Nagle off on a new broker socket: paho leaves it on, and a small publish then waits for the
-    peer's delayed ACK (tens of ms on Linux) whenever an earlier one is still unacknowledged."""
+    """Tune a new broker socket: Nagle off (paho leaves it on, and a small publish then waits for the peer's
+    delayed ACK whenever an earlier one is still unacknowledged); keep-alive probes and a user timeout, so a
+    cable pulled on either side is noticed in about 10 s instead of paho's 1.5 x keep-alive or TCP's 15 min."""
     try:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
     except (OSError, AttributeError):  # not a TCP socket (a proxy or test double): nothing to tune
-        pass
+        return
+    for name, value in KEEPALIVE_OPTIONS:
+        opt = getattr(socket, name, None)
+        if opt is None:  # not Linux: keep what the platform has
+            continue
+        try:
+            sock.setsockopt(socket.IPPROTO_TCP, opt, value)
+        except OSError:
+            pass
 
 
 def connect(

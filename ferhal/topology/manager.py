@@ -57,7 +57,7 @@ class ExpressionManager:
         """True on the publisher's instance."""
         return self.mirror.computes("decide", None)
 
-    @mirrored()
+    @mirrored(retain=True)  # a robot host that reboots gets the current decision, not the one before it went away
     def decide(self, msg: ExpressionMessage) -> ExpressionMessage | None:
         """Smooth one model output; a decision only when the smoothed category changes."""
         smoothed = self.filter.update(msg.raw if msg.raw is not None else msg.category)

@@ -81,10 +81,10 @@ class Mirror:
         item = stream.get(timeout=timeout)
         return None if item is None else item[1]
 
-    def publish(self, method: str, result: Any) -> None:
-        """Send a computed result to the other instances."""
+    def publish(self, method: str, result: Any, retain: bool = False) -> None:
+        """Send a computed result to the other instances (``retain``: also to one that joins later)."""
         if result is not None:
-            self.bus.publish(self.topic(method), result, qos=1)
+            self.bus.publish(self.topic(method), result, qos=1, retain=retain)
 
     def close(self) -> None:
         """Stop receiving."""
@@ -94,12 +94,13 @@ class Mirror:
             self._streams.clear()
 
 
-def mirrored(publisher: str | None = None, *, timeout: float | None = 1.0) -> Callable[[F], F]:
+def mirrored(publisher: str | None = None, *, timeout: float | None = 1.0, retain: bool = False) -> Callable[[F], F]:
     """Mark a method as mirrored: computed where the role is ``publisher``, received elsewhere.
 
     The instance must have a ``mirror`` attribute (a :class:`Mirror`). On a receiving instance
     the call's arguments are ignored and it returns the next published result, or None after
-    ``timeout`` seconds (``timeout=`` may also be passed to the call).
+    ``timeout`` seconds (``timeout=`` may also be passed to the call). ``retain``: the last result
+    is kept by the broker, so an instance that starts (or restarts) later receives it at once.
     """
 
     def wrap(fn: F) -> F:
@@ -110,7 +111,7 @@ def mirrored(publisher: str | None = None, *, timeout: float | None = 1.0) -> Ca
             mirror: Mirror = self.mirror
             if mirror.computes(name, publisher):
                 result = fn(self, *args, **kwargs)
-                mirror.publish(name, result)
+                mirror.publish(name, result, retain)
                 return result
             return mirror.receive(name, timeout)
 
