@@ -62,7 +62,7 @@ def _passwd(argv: list[str]) -> int:
     return 0
 
 
-async def _serve(broker: object) -> None:
+async def _serve(broker: object, bridges: list | None = None) -> None:
     from ferhal.broker.server import Broker
 
     assert isinstance(broker, Broker)
@@ -76,8 +76,12 @@ async def _serve(broker: object) -> None:
     except OSError:
         await broker.stop()  # a listener that did bind (plain, when TLS failed) lets go before a retry
         raise
+    from ferhal.broker.bridge import start_bridges, stop_bridges  # [[bridge]] sections: a hook, see bridge.py
+
+    running = await loop.run_in_executor(None, start_bridges, bridges or [], broker.addresses.get("mqtt"))
     await stop.wait()
     log.info("stopping")
+    await loop.run_in_executor(None, stop_bridges, running)
     await broker.stop()
 
 
@@ -102,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.port is not None:
             cfg.port = args.port
         broker = Broker(cfg.validate())
+        from ferhal.broker.bridge import load_bridges
+
+        bridges = load_bridges(args.config) if args.config else []
     except ConfigError as exc:
         print(f"ferhal-broker: {exc}", file=sys.stderr)
         return 2
@@ -114,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     deadline = time.monotonic() + BIND_RETRY_S
     while True:
         try:
-            asyncio.run(_serve(broker))
+            asyncio.run(_serve(broker, bridges))
         except ssl.SSLError as exc:
             print(f"ferhal-broker: TLS certificate/key not usable: {exc}", file=sys.stderr)
             return 1

@@ -154,6 +154,8 @@ def load_config(path: str | Path, base: BrokerConfig | None = None) -> BrokerCon
         elif key == "acl":
             _load_acl(cfg, value, path)
             continue
+        elif key == "bridge":  # [[bridge]] sections: read and checked by ferhal.broker.bridge
+            continue
         else:
             table, prefix, schema = {key: value}, "", _SCHEMA[""]
         for k, v in table.items():

@@ -85,8 +85,11 @@ class Observer:
 class LabRun:
     """The five machines running the lab example; the test process plays the iCub's face board."""
 
-    def __init__(self, lab: Lab, folder: Path, scenes: dict[str, Path]) -> None:
+    def __init__(self, lab: Lab, folder: Path, scenes: dict[str, Path], host_of: dict[str, str] | None = None,
+                 on_change: Any = None) -> None:
         self.lab = lab
+        #: which namespace each machine's processes run in (the bench's one-host peer puts them all in one)
+        self.host_of = host_of or {}
         self.folder = folder
         self.topology = folder / "lab.toml"
         broker = BROKER_SECTION
@@ -101,7 +104,7 @@ class LabRun:
         self.pepper_cam.mkdir()
         shutil.copy(scenes["neutral"], self.pepper_cam / "scene.png")
         self.show("happy")
-        self.icub = IcubFaceMock(link=folder / "ttyICUB").start()
+        self.icub = IcubFaceMock(link=folder / "ttyICUB", on_change=on_change).start()
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.restarts: dict[str, int] = {}
         self.cam_source = "webcam"
@@ -121,8 +124,8 @@ class LabRun:
 
     def _spawn(self, key: str, host: str, argv: list[str]) -> None:
         log = open(self.folder / f"{key}.log", "ab")
-        self.procs[key] = subprocess.Popen(self.lab.cmd(host, argv), stdout=log, stderr=subprocess.STDOUT,
-                                           cwd=self.folder)
+        self.procs[key] = subprocess.Popen(self.lab.cmd(self.host_of.get(host, host), argv), stdout=log,
+                                           stderr=subprocess.STDOUT, cwd=self.folder)
         log.close()
 
     def start_node(self, node: str) -> None:
@@ -133,11 +136,15 @@ class LabRun:
         self._spawn("naoqi", "pc-pepper", [sys.executable, "-m", "ferhal.firmware_mocks.cli", "pepper",
                                            f"--port={NAOQI_PORT}", "-v"])
         self.start_node("pc-a")
-        poll(lambda: self.lab.reachable("obs", HOSTS["pc-a"], 1883), 30, "the broker on pc-a", step=0.3)
+        poll(self.broker_up, 30, "the broker on pc-a", step=0.3)
         self._spawn("obs", "obs", [sys.executable, "-m", "ferhal.echo", f"--broker={BROKER}", "--json",
                                    "ferhal/status/#", "ferhal/expressions/#"])
         for node in NODES[1:]:
             self.start_node(node)
+
+    def broker_up(self) -> bool:
+        """True once the broker on pc-a accepts connections (seen from ``obs``)."""
+        return self.lab.reachable(self.host_of.get("obs", "obs"), HOSTS["pc-a"], 1883)
 
     def kill_host(self, host: str) -> None:
         """Pull the plug: every process of ``host`` dies at once (SIGKILL)."""
@@ -164,8 +171,8 @@ class LabRun:
     def retained(self, topic: str) -> dict[str, Any] | None:
         """What a new subscriber on ``obs`` gets for ``topic`` at once (the retained message), or None."""
         try:
-            r = subprocess.run(self.lab.cmd("obs", [sys.executable, "-m", "ferhal.echo", f"--broker={BROKER}",
-                                                    "--json", "--count=1", topic]),
+            argv = [sys.executable, "-m", "ferhal.echo", f"--broker={BROKER}", "--json", "--count=1", topic]
+            r = subprocess.run(self.lab.cmd(self.host_of.get("obs", "obs"), argv),
                                capture_output=True, text=True, timeout=15)
         except subprocess.TimeoutExpired:  # nothing retained: echo waits for live traffic
             return None

@@ -1,0 +1,32 @@
+"""A bad ``[[bridge]]`` section is a configuration error: one line naming the setting, exit 2, nothing started."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+GOOD_TOPIC = '[[bridge.topics]]\npattern = "lab/#"\n'
+
+
+@pytest.mark.parametrize(("section", "words"), [
+    ('[[bridge]]\nname = "b"\nremote = "mqtt://10.0.0.2"\n' + GOOD_TOPIC + 'direction = "sideways"\n',
+     "direction = 'sideways': must be one of out, in, both"),
+    ('[[bridge]]\nname = "b"\nremote = "http://10.0.0.2"\n' + GOOD_TOPIC, "remote"),
+    ('[[bridge]]\nname = "b"\nremote = "mqtt://10.0.0.2"\n' + GOOD_TOPIC + "qos = 3\n", "qos = 3"),
+    ('[[bridge]]\nname = "b"\nremote = "mqtt://10.0.0.2"\n', "topics is required"),
+    ('[[bridge]]\nname = "b"\nremote = "mqtt://10.0.0.2"\ncolour = 1\n' + GOOD_TOPIC, "colour is not a known setting"),
+    ('[[bridge]]\nname = "b"\nremote = "mqtt://10.0.0.2"\n' + GOOD_TOPIC + 'local_prefix = "a/#/"\n',
+     "local_prefix"),
+])
+def test_bad_bridge_section_is_exit_2(section: str, words: str, tmp_path: Path) -> None:
+    conf = tmp_path / "broker.toml"
+    conf.write_text(section)
+    r = subprocess.run([sys.executable, "-m", "ferhal.broker.cli", "--port=0", f"--config={conf}"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ferhal-broker: config ") and words in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
