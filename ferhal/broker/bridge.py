@@ -199,8 +199,12 @@ class Bridge:
     def start(self) -> Bridge:
         import ferhal.bus
 
-        self.local = ferhal.bus.connect(self.local_url, client_id=f"ferhal-bridge-{self.cfg.name}-local",
-                                        max_queued=self.cfg.queue)
+        try:
+            self.local = ferhal.bus.connect(self.local_url, client_id=f"ferhal-bridge-{self.cfg.name}-local",
+                                            max_queued=self.cfg.queue)
+        except ferhal.bus.BusError as exc:  # e.g. a users file and no anonymous clients: the bridge needs `local`
+            raise ConfigError(f"[[bridge]] {self.cfg.name}: cannot connect to this broker ({exc}); "
+                              "set local = \"mqtt://USER:PASSWORD@HOST:PORT\" for a user it accepts") from None
         self.remote = self._remote_bus()
         for t in self.cfg.topics:
             if t.direction in ("out", "both"):

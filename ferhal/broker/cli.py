@@ -125,6 +125,9 @@ def main(argv: list[str] | None = None) -> int:
         except ssl.SSLError as exc:
             print(f"ferhal-broker: TLS certificate/key not usable: {exc}", file=sys.stderr)
             return 1
+        except ConfigError as exc:  # a [[bridge]] that cannot reach this broker (bridge.py)
+            print(f"ferhal-broker: {exc}", file=sys.stderr)
+            return 2
         except OSError as exc:
             if exc.errno != errno.EADDRINUSE:
                 print(f"ferhal-broker: cannot listen on {cfg.host}:{cfg.port}: {exc.strerror or exc}", file=sys.stderr)

@@ -30,3 +30,19 @@ def test_bad_bridge_section_is_exit_2(section: str, words: str, tmp_path: Path) 
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ferhal-broker: config ") and words in lines[0], r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_bridge_refused_by_its_own_broker_is_exit_2(tmp_path: Path) -> None:
+    """With a users file and no anonymous clients, a bridge without ``local`` credentials cannot start: one line."""
+    users = tmp_path / "users.txt"
+    subprocess.run([sys.executable, "-m", "ferhal.broker.cli", "passwd", str(users), "alice"], input="pw\n",
+                   text=True, check=True, timeout=30)
+    conf = tmp_path / "broker.toml"
+    conf.write_text(f'[auth]\nusers_file = "{users}"\nallow_anonymous = false\n'
+                    '[[bridge]]\nname = "b"\nremote = "mqtt://127.0.0.1:9"\n' + GOOD_TOPIC)
+    r = subprocess.run([sys.executable, "-m", "ferhal.broker.cli", "--port=0", f"--config={conf}"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2, r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("ferhal-broker: ")]
+    assert len(errors) == 1 and "[[bridge]] b: cannot connect to this broker" in errors[0], r.stderr
+    assert "set local = " in errors[0] and "Traceback" not in r.stderr

@@ -81,6 +81,8 @@ def test_lab_runs_across_hosts(lab: LabRun) -> None:
 
 def test_link_down_5s_then_up(lab: LabRun) -> None:
     _switch(lab, "happy")
+    others = ("pc-a", "s-1", "pc-pepper", "pc-webcam")
+    lost_before = {n: lab.tail(n, 10**7).count("lost the connection") for n in others}
     t0 = time.monotonic()
     lab.lab.link("pc-icub", up=False)
     try:
@@ -96,9 +98,10 @@ def test_link_down_5s_then_up(lab: LabRun) -> None:
     print(f"iCub showed the current face {took:.2f} s after the link returned")
     assert lab.dead() == []
     # the others never noticed: no other node went offline during the outage
-    others = [m for m in lab.obs.since(t0) if m.get("topic", "").startswith("ferhal/status/")
-              and m.get("state") == OFFLINE and not m["topic"].startswith("ferhal/status/pc-icub")]
-    assert others == []
+    went_offline = [m for m in lab.obs.since(t0) if m.get("topic", "").startswith("ferhal/status/")
+                    and m.get("state") == OFFLINE and not m["topic"].startswith("ferhal/status/pc-icub")]
+    assert went_offline == []
+    assert {n: lab.tail(n, 10**7).count("lost the connection") for n in others} == lost_before
     _online_truthfully(lab)
 
 
