@@ -263,3 +263,20 @@ def wait_for_fixture() -> Callable[..., None]:
 @pytest.fixture(name="free_port")
 def free_port_fixture() -> Callable[[], int]:
     return free_port
+
+
+@pytest.fixture
+def dead_port() -> Iterator[Callable[[], int]]:
+    """Ports where nothing listens, for "cannot connect" tests: each is held bound (never listening) until the
+    test ends, so no other program can start listening there meanwhile and a connection is always refused."""
+    held: list[socket.socket] = []
+
+    def take() -> int:
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        held.append(s)
+        return int(s.getsockname()[1])
+
+    yield take
+    for s in held:
+        s.close()

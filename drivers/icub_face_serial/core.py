@@ -66,10 +66,6 @@ class FacePlanner:
         self.wanted.update(codes)
         return [c for c in order(codes) if self.shown.get(c.part) != c.code]
 
-    def pending(self) -> list[Command]:
-        """Wanted parts that are not (known to be) shown, in wire order."""
-        return [c for c in order(self.wanted) if self.shown.get(c.part) != c.code]
-
     def full(self) -> list[Command]:
         """The whole wanted face, for a refresh or a restore after reconnecting."""
         return order(self.wanted)

@@ -98,10 +98,13 @@ def test_node_publishes_status_changes(node, wait_for) -> None:
     driver.state = (1, "reopened")
     msg = next(statuses)[1]
     assert (msg.state, msg.detail) == (State.ONLINE, "reopened")
-    assert statuses.get(timeout=0.3) is None  # no change, no message
+    # no change, no message: the next status out is the next change (a positive control), not a repeat
+    driver.state = (2, "serial port /dev/ttyUSB0 lost again")
+    msg = next(statuses)[1]
+    assert (msg.state, msg.detail) == (State.FAULT, "serial port /dev/ttyUSB0 lost again")
     stop.set()
     thread.join(timeout=10)
-    assert result["stats"].status_changes == 3
+    assert result["stats"].status_changes == 4
 
 
 class BrokenStatusDriver(RecordingDriver):
@@ -175,15 +178,17 @@ def test_drive_main_runs_until_sigint(broker, closing, monkeypatch, wait_for) ->
     assert next(statuses)[1].state == State.OFFLINE  # close() said goodbye
 
 
-def test_drive_main_cannot_start(broker, monkeypatch, free_port, capsys) -> None:
+def test_drive_main_cannot_start(broker, monkeypatch, dead_port, capsys) -> None:
     import ferhal.drive as drive
 
-    assert drive.main(["no-such-driver", "--broker", broker.url]) == 1
+    # each main() gets its own node name (its MQTT client id): a broker takes over a session whose id is reused
+    # (MQTT 3.1.1 §3.1.4), so a lingering connection of an earlier call could cut a later one off
+    assert drive.main(["no-such-driver", "--broker", broker.url, "--node", "cannot-start-1"]) == 1
     assert "unknown driver 'no-such-driver'" in capsys.readouterr().err
     monkeypatch.setattr(drive, "load_plugin", lambda name: RecordingPlugin)
-    assert drive.main(["recording", "--broker", f"mqtt://127.0.0.1:{free_port()}"]) == 1
+    assert drive.main(["recording", "--broker", f"mqtt://127.0.0.1:{dead_port()}", "--node", "cannot-start-2"]) == 1
     assert capsys.readouterr().err.startswith("ferhal-drive: cannot reach broker")
-    assert drive.main(["recording", "--broker", broker.url, "--fail-on", "neutral"]) == 1
+    assert drive.main(["recording", "--broker", broker.url, "--fail-on", "neutral", "--node", "cannot-start-3"]) == 1
     assert "cannot open driver 'recording': no such device /dev/ttyFAKE" in capsys.readouterr().err
     assert drive.main(["recording", "--broker", broker.url, "--node", "Bad Node"]) == 1
     assert "node 'Bad Node'" in capsys.readouterr().err
@@ -192,5 +197,5 @@ def test_drive_main_cannot_start(broker, monkeypatch, free_port, capsys) -> None
         raise AttributeError("module 'x' has no attribute 'Plugin'")
 
     monkeypatch.setattr(drive, "load_plugin", broken_entry_point)
-    assert drive.main(["broken", "--broker", broker.url]) == 1
+    assert drive.main(["broken", "--broker", broker.url, "--node", "cannot-start-4"]) == 1
     assert "driver 'broken' cannot be loaded: AttributeError" in capsys.readouterr().err

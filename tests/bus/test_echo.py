@@ -149,8 +149,8 @@ def test_echo_stats(broker, echo_procs) -> None:
     assert e.stop() == 0
 
 
-def test_echo_cannot_start_without_a_broker(free_port) -> None:
-    proc = subprocess.run([sys.executable, "-m", "ferhal.echo", "x", "--broker", f"mqtt://127.0.0.1:{free_port()}"],
+def test_echo_cannot_start_without_a_broker(dead_port) -> None:
+    proc = subprocess.run([sys.executable, "-m", "ferhal.echo", "x", "--broker", f"mqtt://127.0.0.1:{dead_port()}"],
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 1
     assert proc.stderr.startswith("ferhal-echo: cannot reach broker mqtt://127.0.0.1:")
@@ -192,10 +192,10 @@ def test_echo_rates_pool_topics_beyond_the_cap() -> None:
 
 
 @pytest.mark.parametrize("interval", ["nan", "inf", "0", "-2"])
-def test_echo_refuses_an_interval_that_is_not_positive_and_finite(free_port, interval: str) -> None:
+def test_echo_refuses_an_interval_that_is_not_positive_and_finite(dead_port, interval: str) -> None:
     # nan used to pass the check and spin the --stats loop with zero timeouts, never reporting
     proc = subprocess.run([sys.executable, "-m", "ferhal.echo", "x", "--stats", "--interval", interval,
-                           "--broker", f"mqtt://127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=30)
+                           "--broker", f"mqtt://127.0.0.1:{dead_port()}"], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
     assert proc.stderr.startswith(f"ferhal-echo: --interval {float(interval)}"), proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1

@@ -72,15 +72,15 @@ def test_pub_topic_and_no_retain(broker, closing) -> None:
     (["status", "--state", "online", "--qos", "3"], "--qos"),
     (["nonsense"], "invalid choice"),
 ])
-def test_pub_bad_values_are_one_line_and_exit_2(free_port, args: list[str], says: str) -> None:
-    r = pub(*args, *([] if "--broker" in args else ["--broker", f"mqtt://127.0.0.1:{free_port()}"]))
+def test_pub_bad_values_are_one_line_and_exit_2(dead_port, args: list[str], says: str) -> None:
+    r = pub(*args, *([] if "--broker" in args else ["--broker", f"mqtt://127.0.0.1:{dead_port()}"]))
     assert r.returncode == 2, r
     assert says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert r.stderr.startswith("ferhal pub")
 
 
-def test_pub_without_a_broker_says_how_to_start_one(free_port) -> None:
-    r = pub("expression", "--category", "sad", "--broker", f"mqtt://127.0.0.1:{free_port()}")
+def test_pub_without_a_broker_says_how_to_start_one(dead_port) -> None:
+    r = pub("expression", "--category", "sad", "--broker", f"mqtt://127.0.0.1:{dead_port()}")
     assert r.returncode == 1
     assert r.stderr.startswith("ferhal pub: cannot reach broker mqtt://127.0.0.1:")
     assert "ferhal-broker" in r.stderr and "--broker" in r.stderr

@@ -83,7 +83,8 @@ def test_messages_iterator_and_idle_timeout(broker, closing, wait_for) -> None:
     probe = sub.messages("it/+", raw=True)
     pub.publish("it/0", b"late", qos=1)
     assert probe.get(timeout=10) == ("it/0", b"late")  # the client got it...
-    assert stream.get(timeout=0.2) is None and stream.received == 5  # ...the closed stream did not
+    assert stream.received == 5  # ...the closed stream did not (its count stopped at 5)...
+    assert stream.get(timeout=0) is None  # ...and holds nothing
 
 
 def test_bounded_queue_drops_oldest_and_counts(broker, closing, wait_for) -> None:
@@ -94,7 +95,9 @@ def test_bounded_queue_drops_oldest_and_counts(broker, closing, wait_for) -> Non
         pub.publish("q", bytes([i]), qos=1)
     wait_for(lambda: stream.received == 10, what="ten messages received")
     assert [stream.get(0)[1] for _ in range(3)] == [bytes([7]), bytes([8]), bytes([9])]
-    assert stream.get(0.05) is None
+    # a positive control, not a quiet window: the next message out is a new one, never an older one kept
+    pub.publish("q", bytes([10]), qos=1)
+    assert stream.get(timeout=10) == ("q", bytes([10]))
     assert stream.dropped == 7 and sub.stats.dropped == 7
 
 
@@ -107,8 +110,8 @@ def test_latest_really_drops_stale_messages(broker, closing, wait_for) -> None:
         pub.publish("frames/cam0", i.to_bytes(2, "big"))
     wait_for(lambda: latest.received == 50, what="fifty frames received")
     assert latest.get(timeout=1) == ("frames/cam0", (49).to_bytes(2, "big"))
-    assert latest.get(timeout=0.05) is None  # the 49 older ones are gone, not queued
     assert latest.dropped == 49
+    # the 49 older ones are gone, not queued: the next get after a new frame is that frame (positive control)
     pub.publish("frames/cam0", b"\xff\xff")
     assert latest.get(timeout=10) == ("frames/cam0", b"\xff\xff")
 
@@ -167,8 +170,8 @@ def test_reconnect_and_resubscribe_after_broker_restart(broker, closing, wait_fo
     assert sub.stats.connects == 2 and sub.stats.disconnects == 1
 
 
-def test_unreachable_broker_is_a_clear_error(free_port) -> None:
-    port = free_port()
+def test_unreachable_broker_is_a_clear_error(dead_port) -> None:
+    port = dead_port()
     t0 = time.monotonic()
     with pytest.raises(BusError, match=f"cannot reach broker mqtt://127.0.0.1:{port}") as info:
         ferhal.connect(f"mqtt://127.0.0.1:{port}", node="n", timeout=2)

@@ -91,8 +91,8 @@ def test_status_with_no_statuses_says_so(broker) -> None:
     assert len(r.stderr.strip().splitlines()) == 1
 
 
-def test_status_without_a_broker_says_how_to_start_one(free_port) -> None:
-    r = status("--broker", f"mqtt://127.0.0.1:{free_port()}")
+def test_status_without_a_broker_says_how_to_start_one(dead_port) -> None:
+    r = status("--broker", f"mqtt://127.0.0.1:{dead_port()}")
     assert r.returncode == 1
     assert r.stderr.startswith("ferhal status: cannot reach broker mqtt://127.0.0.1:")
     assert "ferhal-broker" in r.stderr and "--broker" in r.stderr

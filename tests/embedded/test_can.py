@@ -99,7 +99,11 @@ def test_bad_payloads_are_counted_and_skipped(channel) -> None:
         a.send(good)
         assert b.recv(timeout=5) == good
         assert b.errors["decode"] == 2 and b.dropped == 2
-        assert b.recv(timeout=0.2) is None
+        # the bad payloads were skipped, not queued: the next message received is the next good one sent
+        after = good.replace(seq=2)
+        a.send(after)
+        assert b.recv(timeout=5) == after
+        assert b.dropped == 2
     finally:
         a.close()
         b.close()
@@ -108,13 +112,17 @@ def test_bad_payloads_are_counted_and_skipped(channel) -> None:
 def test_other_ids_are_not_received(channel) -> None:
     a, b = _pair(channel, CanConfig(rx_id=0x700, tx_id=0x701))
     stranger = CanLink(CanConfig(rx_id=0x710, tx_id=0x711), channel=channel)
+    friend = CanLink(CanConfig(rx_id=0x711, tx_id=0x710), channel=channel)
     try:
         msg = ExpressionMessage(category=Expression.SAD, source="x", seq=0, stamp=0)
         a.send(msg)
         assert b.recv(timeout=5) == msg
-        assert stranger.recv(timeout=0.3) is None
+        # a positive control: the stranger's first message is the one sent to its own id, not msg
+        mine = ExpressionMessage(category=Expression.FEAR, source="y", seq=1, stamp=1)
+        friend.send(mine)
+        assert stranger.recv(timeout=5) == mine
     finally:
-        for link in (a, b, stranger):
+        for link in (a, b, stranger, friend):
             link.close()
 
 

@@ -230,11 +230,11 @@ def test_ferhal_link_counts_bad_frames_and_routes_by_kind(broker, closing, wait_
         (["--rx-id", "0x7E0"], "a link needs two different IDs"),
     ],
 )
-def test_link_refuses_bad_can_ids_in_one_line(free_port, args, rule) -> None:
+def test_link_refuses_bad_can_ids_in_one_line(dead_port, args, rule) -> None:
     # a bad ID raised ValueError inside the reopen loop: a traceback, after connecting to the broker
     proc = subprocess.run(
         [sys.executable, "-m", "ferhal.link", "--can-interface", "virtual", "--can-channel", "x", "--name", "dev",
-         "--broker", f"mqtt://127.0.0.1:{free_port()}", *args],
+         "--broker", f"mqtt://127.0.0.1:{dead_port()}", *args],
         capture_output=True, text=True, timeout=60,
     )
     assert proc.returncode == 1, proc.stderr

@@ -134,11 +134,11 @@ def test_bad_topics_and_sources_refuse_to_start(argv, rule):
     # they used to start, then die at the first frame (or face) with "stopping: ..."
     import socket
 
-    with socket.socket() as s:  # a port where no broker listens: the check must come first
+    with socket.socket() as s:  # a port where no broker listens (held bound, never listening): checks come first
         s.bind(("127.0.0.1", 0))
         url = f"mqtt://127.0.0.1:{s.getsockname()[1]}"
-    proc = subprocess.run([sys.executable, "-m", *argv, "--broker", url], capture_output=True, text=True,
-                          timeout=60)
+        proc = subprocess.run([sys.executable, "-m", *argv, "--broker", url], capture_output=True, text=True,
+                              timeout=60)
     assert proc.returncode == 1, proc.stderr
     assert "cannot start" in proc.stderr and rule in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr

@@ -51,22 +51,31 @@ def _stop(proc: subprocess.Popen) -> int:
 
 @pytest.fixture
 def broker(tmp_path):
-    port = _free_port()
-    conf = tmp_path / "mosquitto.conf"  # loopback only (``-p`` alone listens on every interface)
-    conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
-    proc = subprocess.Popen(
-        [MOSQUITTO, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
-
-    def up() -> bool:
+    def up(port: int) -> bool:
         try:
             socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
             return True
         except OSError:
             return False
 
+    # the port is picked, released, then bound by mosquitto: if another program took it meanwhile
+    # (mosquitto exits), pick another, up to 3 times
+    for _attempt in range(3):
+        port = _free_port()
+        conf = tmp_path / "mosquitto.conf"  # loopback only (``-p`` alone listens on every interface)
+        conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+        proc = subprocess.Popen(
+            [MOSQUITTO, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
+        deadline = time.monotonic() + 10
+        while proc.poll() is None and not up(port) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if proc.poll() is None and up(port):
+            break
+        _stop(proc)
+    else:
+        raise AssertionError("mosquitto would not start on a free port in 3 attempts")
     try:
-        _wait(up, 10, "mosquitto")
         yield port
     finally:
         _stop(proc)

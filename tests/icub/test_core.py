@@ -59,7 +59,7 @@ def test_only_changed_parts_are_planned() -> None:
     assert [c.text for c in planner.plan(0)] == ["M08"]
     assert [c.text for c in planner.full()] == ["L02", "R02", "M08", "S70"]
     planner.forget()
-    assert [c.text for c in planner.pending()] == ["L02", "R02", "M08", "S70"]
+    assert [c.text for c in planner.plan("neutral")] == ["L02", "R02", "M08"]  # nothing known shown: all again
 
 
 def test_eyelids_off_drops_every_s_command() -> None:

@@ -32,10 +32,16 @@ def test_every_category_sends_exactly_the_mapping_bytes_in_order(
     drv = open_icub(port=mock.path)
     drv.show(expression)
     want = spec_faces[expression.name.lower()]
-    assert mock.wait_for(lambda m: len(m.commands) >= len(want))
-    assert mock.commands == want
-    assert b"".join(e.raw for e in mock.log) == "".join(want).encode("ascii")
-    assert mock.bytes_received == 3 * len(want)
+    # a positive control: a marker expression after it, so a stray extra command would show before the marker
+    # (fear = raw L04 R04 M66; after disgust's L01 R01 M66 only L04 R04 differ; after fear, happy is the marker)
+    marker, marker_cmds = {"fear": ("happy", ["L02", "R02", "M0B", "S70"]),
+                           "disgust": ("fear", ["L04", "R04"])}.get(expression.name.lower(),
+                                                                   ("fear", ["L04", "R04", "M66"]))
+    drv.show(marker)
+    assert mock.wait_for(lambda m: len(m.commands) >= len(want) + len(marker_cmds))
+    assert mock.commands == want + marker_cmds
+    assert b"".join(e.raw for e in mock.log) == "".join(want + marker_cmds).encode("ascii")
+    assert mock.bytes_received == 3 * len(want + marker_cmds)
     assert not mock.errors
 
 
@@ -48,8 +54,10 @@ def test_second_show_sends_only_changed_parts(mock: IcubFaceMock, open_icub) -> 
     drv.show("surprise")
     want = ["L02", "R02", "M0B", "S70", "M38", "M08", "L08", "R08", "M16"]
     assert mock.wait_for(lambda m: len(m.commands) >= len(want))
-    assert mock.commands == want
     assert mock.state.codes == {"L": 0x08, "R": 0x08, "M": 0x16, "S": 0x70}
+    drv.show("fear")  # the marker (raw L04 R04 M66): anything resent after surprise would come before it
+    assert mock.wait_for(lambda m: len(m.commands) >= len(want) + 3)
+    assert mock.commands == [*want, "L04", "R04", "M66"]
 
 
 def test_driver_asks_the_tty_for_9600_7e1_no_flow_control_dtr_on(
@@ -93,7 +101,8 @@ def test_loaded_emotions_ini_changes_the_bytes(mock: IcubFaceMock, open_icub, ol
     drv = open_icub(port=mock.path, emotions=str(old_ini))
     drv.show("anger")  # old files have ang = 01 01 0B
     drv.show("happy")  # and hap eyelids 50h
-    want = ["L01", "R01", "M0B", "L02", "R02", "S50"]
+    drv.show("fear")  # the marker: raw L04 R04 M66
+    want = ["L01", "R01", "M0B", "L02", "R02", "S50", "L04", "R04", "M66"]
     assert mock.wait_for(lambda m: len(m.commands) >= len(want))
     assert mock.commands == want
 
@@ -104,7 +113,8 @@ def test_mapping_file_and_eyelids_off(mock: IcubFaceMock, open_icub, tmp_path: P
     drv = open_icub(port=mock.path, mapping=str(mapping), eyelids=False)
     drv.show("happy")
     drv.show("surprise")
-    want = ["L01", "R01", "M0B", "L08", "R08", "M16"]
+    drv.show("fear")  # the marker: raw L04 R04 M66
+    want = ["L01", "R01", "M0B", "L08", "R08", "M16", "L04", "R04", "M66"]
     assert mock.wait_for(lambda m: len(m.commands) >= len(want))
     assert mock.commands == want
     assert mock.state.eyelids is None

@@ -64,8 +64,8 @@ def test_node_with_unknown_group_exits_with_one_line(broker, mock: NaoqiLedsMock
         (["--fade", "0.5"], 2, "the following arguments are required: --url"),  # argparse
     ],
 )
-def test_node_cannot_start_without_a_robot(broker, free_port, args: list[str], rc: int, says: str) -> None:
-    proc = _drive("--broker", broker.url, *[a.format(port=free_port()) for a in args])
+def test_node_cannot_start_without_a_robot(broker, dead_port, args: list[str], rc: int, says: str) -> None:
+    proc = _drive("--broker", broker.url, *[a.format(port=dead_port()) for a in args])
     try:
         _, err = proc.communicate(timeout=30)
     finally:

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import socket
 import sys
 import threading
 import time
 from collections import Counter
 
 import pytest
-from ferhal.drivers.pepper_leds import Palette, PepperLedsPlugin
+from ferhal.drivers.pepper_leds import PepperLedsPlugin
 from ferhal.drivers.pepper_leds.client import FAULT, OFFLINE, ONLINE, import_qi, normalise_url
 from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
 
@@ -19,6 +18,11 @@ from ferhal import ConfigError, DriverError, Expression
 from ferhal.drivers import DriverPlugin, load_plugin
 
 from .conftest import wait_until
+
+
+# docs/HARDWARE.md §3, the reference interface's palette, typed from the table (not the palette under test)
+HARDWARE_COLOURS = {"neutral": 0xFFFFFF, "happy": 0x00FF00, "sad": 0x0000FF, "surprise": 0xFF8000,
+                    "fear": 0xFFFF00, "disgust": 0xFF00FF, "anger": 0xFF0000, "contempt": 0x00FFFF}
 
 
 def fade_calls(mock: NaoqiLedsMock, since: int = 0) -> list[tuple]:
@@ -33,7 +37,7 @@ def test_plugin_is_registered() -> None:
 
 @pytest.mark.parametrize("expression", list(Expression))
 def test_each_category_reaches_its_colour(mock: NaoqiLedsMock, open_pepper, expression: Expression) -> None:
-    colour = Palette.default()[expression]
+    colour = HARDWARE_COLOURS[expression.name.lower()]
     d = open_pepper(url=mock.url, fade=0.1)
     base = mock.call_count
     if colour == 0xFFFFFF:  # the LEDs start white: go elsewhere first so the change is visible
@@ -146,14 +150,8 @@ def test_unknown_group_is_a_clear_error(mock: NaoqiLedsMock) -> None:
     assert "listGroups" in str(info.value) and "ChestLeds" in str(info.value)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_unreachable_url_is_a_clear_error() -> None:
-    url = f"tcp://127.0.0.1:{_free_port()}"
+def test_unreachable_url_is_a_clear_error(dead_port) -> None:
+    url = f"tcp://127.0.0.1:{dead_port()}"
     with pytest.raises(DriverError, match="cannot connect to NAOqi at " + url):
         ferhal.open_driver("pepper", url=url, timeout=3.0)
 

@@ -115,8 +115,12 @@ def test_deframer_raw_mode_and_small_limit() -> None:
     d = Deframer(max_message_size=50, decode_messages=False)
     assert d.feed(frame(m)) == []
     assert d.errors["size"] == 1
+    # raw mode hands back the message bytes as sent: docs/PROTOCOL.md's example frame and its 27 bytes
     d2 = Deframer(decode_messages=False)
-    assert d2.feed(frame(m)) == [bytes.fromhex(frame(m).hex())[:0] + __import__("ferhal").protocol.encode(m)]
+    spec_frame = bytes.fromhex(
+        "02 a6 06 01 01 07 02 1b 07 06 0a 24 18 1e 40 0c 03 64 65 73 72 39 0a 01 0b f9 3b 03 66 ee 00")
+    assert d2.feed(spec_frame) == [
+        bytes.fromhex("a6 00 01 01 07 02 1b 00 06 0a 24 18 1e 40 00 03 64 65 73 72 39 0a 01 0b f9 3b 00")]
     with pytest.raises(ValueError):
         Deframer(max_message_size=0)
 

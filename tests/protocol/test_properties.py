@@ -127,3 +127,14 @@ def test_deframer_mutated_stream(msgs: list[object], data: st.DataObject) -> Non
     got = d.feed(bytes(stream))
     assert len(got) + d.dropped <= len(msgs) + 2
     assert all(m in msgs for m in got)
+    # one corrupted byte harms only its own frame (and the next one, when it hit the delimiter): every other
+    # frame must come through, in order. (A deframer that dropped everything passed the checks above.)
+    ends = [0]
+    for m in msgs:
+        ends.append(ends[-1] + len(frame(m)))  # type: ignore[arg-type]
+    hit = next(k for k in range(len(msgs)) if ends[k] <= i < ends[k + 1])
+    harmed = {hit, hit + 1} if i == ends[hit + 1] - 1 else {hit}
+    expected = [m for k, m in enumerate(msgs) if k not in harmed]
+    it = iter(got)
+    assert all(any(g == m for g in it) for m in expected), (hit, harmed, got)
+    assert d.frames == len(got)

@@ -64,13 +64,6 @@ def test_accepted_vector_matches_cddl(vec: dict) -> None:
     SCHEMAS[vec["message"]["kind"]].validate_cbor(bytes.fromhex(vec["hex"]))
 
 
-@pytest.mark.parametrize("vec", INVALID, ids=[v["name"] for v in INVALID])
-def test_invalid_vector(vec: dict) -> None:
-    with pytest.raises(ProtocolError) as info:
-        decode(bytes.fromhex(vec["hex"]))
-    assert str(info.value)  # a message for the user, never empty
-
-
 KEYWORDS = {
     "not-a-map": "map",
     "truncated": "truncated|more than the input holds",
@@ -86,6 +79,11 @@ KEYWORDS = {
     "bad-raw-size": "key 23",
     "malformed": "malformed|unexpected 'break'",
 }
+
+
+def test_every_invalid_rule_has_a_keyword() -> None:
+    assert {v["rule"] for v in INVALID} <= set(KEYWORDS)
+    assert len(INVALID) >= 20
 
 
 @pytest.mark.parametrize("vec", INVALID, ids=[v["name"] for v in INVALID])
