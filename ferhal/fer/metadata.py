@@ -190,8 +190,9 @@ class ModelInfo:
                 crop_margin=as_float("crop_margin"),
                 extra={k: v for k, v in keys.items() if k not in known},
             )
-        except ModelError as exc:
-            raise ModelError(f"{where}: {exc}") from None
+        except ModelError as exc:  # the key readers above already name the file: never twice
+            text = str(exc)
+            raise ModelError(text if text.startswith(f"{where}: ") else f"{where}: {text}") from None
 
     def to_props(self) -> dict[str, str]:
         """The ``ferhal.*`` metadata_props that describe this model."""

@@ -7,12 +7,12 @@ import math
 
 import numpy as np
 import pytest
+
+from ferhal import ConfigError, Expression, ModelError
 from ferhal.fer.descriptor import load_descriptor
 from ferhal.fer.ensemble import category_matrix, decide, mean_affect, plurality, softmax, votes
 from ferhal.fer.scaling import Affine, parse_affine
 from ferhal.fer.smoothing import ModeFilter
-
-from ferhal import ConfigError, Expression, ModelError
 
 E = Expression
 

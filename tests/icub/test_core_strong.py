@@ -6,10 +6,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from ferhal.drivers.icub_face_serial import Command, FacePlanner, default_emotions, default_mapping, load_mapping
-from ferhal.drivers.icub_face_serial.commands import order, parse_code
 
 from ferhal import ConfigError, Expression
+from ferhal.drivers.icub_face_serial import Command, FacePlanner, default_emotions, default_mapping, load_mapping
+from ferhal.drivers.icub_face_serial.commands import order, parse_code
 
 
 @pytest.fixture
@@ -94,3 +94,12 @@ def test_a_mapping_naming_an_unknown_emotion_fails_at_construction(tmp_path: Pat
 def test_all_categories_in_order_have_a_face() -> None:
     planner = FacePlanner(default_mapping(), default_emotions())
     assert all(planner.commands_for(e) for e in Expression)
+
+
+def test_face_codes_include_the_eyelids_unless_told() -> None:
+    from ferhal.drivers.icub_face_serial import face_codes
+
+    # HARDWARE.md: Happy = hap on L, R, M, S = 02 02 0B 70
+    assert face_codes(Expression.HAPPY, default_mapping(), default_emotions()) == {"L": 2, "R": 2, "M": 0x0B, "S": 0x70}
+    assert face_codes(Expression.HAPPY, default_mapping(), default_emotions(), eyelids=False) == {
+        "L": 2, "R": 2, "M": 0x0B}

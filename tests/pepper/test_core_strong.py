@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from ferhal.drivers.pepper_leds.core import LedCall, LedConfig, LedPlanner, plan_calls, scale_colour
 
 from ferhal import ConfigError, Expression
+from ferhal.drivers.pepper_leds.core import LedCall, LedConfig, LedPlanner, plan_calls, scale_colour
 
 # docs/HARDWARE.md §3, the reference interface's palette, typed from the table
 ORANGE, WHITE, GREEN, BLUE, RED = 0xFF8000, 0xFFFFFF, 0x00FF00, 0x0000FF, 0xFF0000

@@ -9,9 +9,9 @@ bound.
 from __future__ import annotations
 
 import pytest
-from ferhal.protocol import Deframer, FramingError, StatusMessage, frame, frame_bytes, unframe
 
 from ferhal import Expression
+from ferhal.protocol import Deframer, FramingError, StatusMessage, frame, frame_bytes, unframe
 
 # docs/PROTOCOL.md §1-§2: the example expression, its 27 message bytes and its frame
 SPEC_MESSAGE = bytes.fromhex("a6 00 01 01 07 02 1b 00 06 0a 24 18 1e 40 00 03 64 65 73 72 39 0a 01 0b f9 3b 00")
