@@ -125,8 +125,8 @@ class SerialDevice:
                 raise DriverError(f"write to {self.where} failed: {exc}") from exc
 
     def recv(self, timeout: float) -> list[Message]:
-        self.port.timeout = timeout
         try:
+            self.port.timeout = timeout  # pyserial reconfigures the tty here: a vanished port fails already
             chunk = self.port.read(max(1, self.port.in_waiting))
         except (self._serial.SerialException, OSError, TypeError) as exc:
             raise DriverError(f"read from {self.where} failed: {exc}") from exc
