@@ -82,6 +82,8 @@ def test_random_bytes_only_raise_protocol_error(data: bytes) -> None:
     except ProtocolError:
         return
     assert decode(encode(msg)) == msg  # whatever decodes is a valid message
+    plain = cbor2.loads(data)  # and an implementation we did not write reads the same map
+    assert isinstance(plain, dict) and plain[0] == int(msg.kind) and plain.get(1, 0) == msg.seq
 
 
 @FAST
