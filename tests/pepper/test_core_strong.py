@@ -93,3 +93,23 @@ def test_plan_calls_compares_with_the_colour_shown() -> None:
 def test_a_non_palette_is_refused() -> None:
     with pytest.raises(ConfigError, match=r"^palette: \{.*\} is not a Palette$"):
         LedConfig(palette={"happy": 1})  # type: ignore[arg-type]
+
+
+def test_a_channel_never_spills_into_its_neighbour() -> None:
+    # scale_colour is public: above 1.0 a full channel is clamped at 0xFF, never carried into the next one
+    assert scale_colour(0x0000FF, 1.002) == 0x0000FF
+    assert scale_colour(0x00FF00, 1.5) == 0x00FF00
+    assert scale_colour(0xFFFFFF, 3.0) == 0xFFFFFF
+
+
+def test_configs_and_calls_are_immutable_values() -> None:
+    import dataclasses
+
+    cfg = LedConfig(fade=0.25)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.fade = -1  # type: ignore[misc]  # would skip the range check done at construction
+    call = LedCall("fadeRGB", ("FaceLeds", RED, 0.5))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        call.method = "reset"  # type: ignore[misc]
+    assert len({call, LedCall("fadeRGB", ("FaceLeds", RED, 0.5))}) == 1  # hashable, equal by value
+    assert len({cfg, LedConfig(fade=0.25)}) == 1
