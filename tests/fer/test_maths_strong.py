@@ -152,3 +152,25 @@ def test_bad_formulas_say_why(text: str, says: str) -> None:
         parse_affine(text)
     assert str(info.value).startswith(f"scale={text!r}: ")
     assert says in str(info.value)
+
+
+def test_two_heads_are_an_ensemble_not_one_model() -> None:
+    two = load_descriptor("esr9", scores="logits", heads=2)
+    logits = np.zeros((2, len(two.labels)), np.float32)
+    logits[0, int(E.HAPPY)] = 50.0
+    logits[1, int(E.HAPPY)] = 1.0  # a weak vote for Happy still counts as one full vote
+    d = decide(logits, None, two, category_matrix(two))
+    assert d.category == E.HAPPY and d.confidence == pytest.approx(1.0)  # 2 of 2 heads
+    assert d.votes == (0, 2, 0, 0, 0, 0, 0, 0)
+
+
+def test_decisions_and_affine_maps_are_immutable_values() -> None:
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        parse_affine("x/255").a = 1.0  # type: ignore[misc]
+    info = load_descriptor("esr9", scores="logits", heads=1)
+    d = decide(np.zeros((1, len(info.labels)), np.float32), None, info, category_matrix(info))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        d.category = E.SAD  # type: ignore[misc]
+    assert hash(parse_affine("x/255")) == hash(Affine(1 / 255, 0.0))
