@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_status_arguments(s)
     add_header_arguments(s, source="ferhal-pub", aliases=("--node",))
     for p in (e, s):
-        p.add_argument("--topic", help="publish here instead (default from --to or --source, PROTOCOL.md §4)")
+        p.add_argument("--topic", help="publish here instead (default from --to or --source, docs/PROTOCOL.md §4)")
         p.add_argument("--qos", type=int, choices=(0, 1, 2), default=1,
                        help="MQTT QoS; 1 and 2 wait for the broker's acknowledgement (default %(default)s)")
         p.add_argument("--retain", action=argparse.BooleanOptionalAction, default=None,

@@ -8,7 +8,7 @@ import pytest
 from ferhal.firmware_mocks import led_board
 from ferhal.protocol import cobs_encode, crc16, frame_bytes
 
-# {0: 1, 10: 2}: an expression, category Sad (PROTOCOL.md keys 0 kind, 10 category)
+# {0: 1, 10: 2}: an expression, category Sad (docs/PROTOCOL.md keys 0 kind, 10 category)
 SAD = bytes.fromhex("a2 00 01 0a 02")
 
 

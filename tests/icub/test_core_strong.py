@@ -14,7 +14,7 @@ from ferhal.drivers.icub_face_serial.commands import order, parse_code
 
 @pytest.fixture
 def talking(tmp_path: Path):
-    """A mapping whose Happy is 'ta1' and Sad is 'ta2' on every part: only their M code is set (HARDWARE.md:
+    """A mapping whose Happy is 'ta1' and Sad is 'ta2' on every part: only their M code is set (docs/HARDWARE.md:
     ta1 = * * 08 *, ta2 = * * 16 *)."""
     f = tmp_path / "talk.toml"
     f.write_text('[happy]\nemotion = "ta1"\nparts = "LRMS"\n[sad]\nemotion = "ta2"\n')
@@ -25,7 +25,7 @@ def test_star_parts_of_ta1_and_ta2_are_never_sent(talking) -> None:
     planner = FacePlanner(talking, default_emotions())
     assert [c.text for c in planner.commands_for("happy")] == ["M08"]
     assert [c.text for c in planner.commands_for("sad")] == ["M16"]
-    # the rest of the bundled mapping is untouched: Anger is still ang on L, R, M (HARDWARE.md)
+    # the rest of the bundled mapping is untouched: Anger is still ang on L, R, M (docs/HARDWARE.md)
     assert [c.text for c in planner.commands_for("anger")] == ["L01", "R01", "M38"]
 
 
@@ -99,7 +99,7 @@ def test_all_categories_in_order_have_a_face() -> None:
 def test_face_codes_include_the_eyelids_unless_told() -> None:
     from ferhal.drivers.icub_face_serial import face_codes
 
-    # HARDWARE.md: Happy = hap on L, R, M, S = 02 02 0B 70
+    # docs/HARDWARE.md: Happy = hap on L, R, M, S = 02 02 0B 70
     assert face_codes(Expression.HAPPY, default_mapping(), default_emotions()) == {"L": 2, "R": 2, "M": 0x0B, "S": 0x70}
     assert face_codes(Expression.HAPPY, default_mapping(), default_emotions(), eyelids=False) == {
         "L": 2, "R": 2, "M": 0x0B}

@@ -45,7 +45,7 @@ def test_bad_input_is_a_clear_error() -> None:
     assert r.returncode == 2 and "unknown command" in r.stderr
 
 
-#: PROTOCOL.md §2, the 27-byte example expression
+#: docs/PROTOCOL.md §2, the 27-byte example expression
 SPEC_BARE = "a6 00 01 01 07 02 1b 00 06 0a 24 18 1e 40 00 03 64 65 73 72 39 0a 01 0b f9 3b 00".replace(" ", "")
 SPEC_ARGS = ("expression", "--category", "happy", "--confidence", "0.875", "--source", "esr9", "--seq", "7",
              "--stamp", "1700000000000000")

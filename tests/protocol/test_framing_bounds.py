@@ -62,7 +62,7 @@ def test_one_byte_over_the_limit_is_an_oversize_frame(limit: int) -> None:
 
 
 def test_the_default_limit_is_4096_bytes() -> None:
-    """PROTOCOL.md §2: 'The default maximum message size on a serial link is 4096 bytes'."""
+    """docs/PROTOCOL.md §2: 'The default maximum message size on a serial link is 4096 bytes'."""
     d = Deframer(decode_messages=False)
     assert d.feed(frame_bytes(_no_zero_body(4096))) == [_no_zero_body(4096)]
     d.feed(frame_bytes(_no_zero_body(4097)))
