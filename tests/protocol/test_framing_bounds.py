@@ -49,7 +49,7 @@ def test_a_message_of_exactly_the_limit_passes_with_the_worst_cobs_overhead(limi
     assert d.frames == 1 and d.dropped == 0
 
 
-@pytest.mark.parametrize("limit", [4096, 504, 252, 253, 254, 10, 1])
+@pytest.mark.parametrize("limit", [4096, 504, 251, 252, 253, 254, 10, 1])
 def test_one_byte_over_the_limit_is_an_oversize_frame(limit: int) -> None:
     d = Deframer(max_message_size=limit, decode_messages=False)
     out = d.feed(frame_bytes(_no_zero_body(limit + 1)) + frame_bytes(b"\x07"))
