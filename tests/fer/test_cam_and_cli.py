@@ -138,11 +138,11 @@ def test_bad_topics_and_sources_refuse_to_start(argv, rule):
     # is exit 2 (DECISIONS), which `ferhal run` reports once instead of restarting the node for ever
     import socket
 
-    with socket.socket() as s:  # a port where no broker listens: the check must come first
+    with socket.socket() as s:  # a port where no broker listens (held bound, never listening): checks come first
         s.bind(("127.0.0.1", 0))
         url = f"mqtt://127.0.0.1:{s.getsockname()[1]}"
-    proc = subprocess.run([sys.executable, "-m", *argv, "--broker", url], capture_output=True, text=True,
-                          timeout=60)
+        proc = subprocess.run([sys.executable, "-m", *argv, "--broker", url], capture_output=True, text=True,
+                              timeout=60)
     assert proc.returncode == 2, proc.stderr
     assert "cannot start" in proc.stderr and rule in proc.stderr, proc.stderr
     assert "cannot load it" not in proc.stderr  # a bad option is not a broken model file
