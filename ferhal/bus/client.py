@@ -6,7 +6,6 @@ One ``Bus`` is one MQTT connection. Handlers run on paho's network thread; the q
 
 from __future__ import annotations
 
-import itertools
 import logging
 import os
 import re
@@ -29,6 +28,7 @@ from ferhal.protocol import ProtocolError, State, StatusMessage, decode, encode,
 from ferhal.protocol.errors import FerhalError
 
 from .queues import Latest, MessageStream
+from .status import StatusClock
 from .topics import check_node, check_pattern, check_topic, matches, status_topic
 from .url import DEFAULT_URL, BrokerURL, parse_url
 
@@ -46,7 +46,13 @@ class _QuietPaho(logging.Filter):
 paho_log.addFilter(_QuietPaho())
 
 Handler = Callable[[str, Any], None]
-_SEQ_MODULO = 2**32
+#: seconds between re-publications of a node's status (docs/DECISIONS: a heartbeat, retained)
+DEFAULT_HEARTBEAT = 5.0
+#: the detail of the offline status a node publishes when it closes after having been online
+STOPPED = "stopped"
+#: the detail of the will: the broker publishes it when the connection dies without a goodbye
+WILL_DETAIL = "connection lost without a goodbye"
+_STATUS_PREFIX = "ferhal/status/"
 #: SUBACKs remembered for waiting subscribers (a subscriber waits only for its own packet id)
 _ACK_MEMORY = 256
 #: log a repeated per-message problem this often, so a flood of bad input does not flood the log
@@ -125,8 +131,11 @@ class Bus:
         reconnect_max: float = 30.0,
         queue_size: int = 1000,
         max_queued: int = 10_000,
+        heartbeat: float | None = DEFAULT_HEARTBEAT,
     ) -> None:
         self.url = url
+        #: seconds between re-publications of the node's status (None: never)
+        self.heartbeat = float(heartbeat) if heartbeat else None
         self.node = check_node(node) if node is not None else None
         self.queue_size = queue_size
         self._keepalive = keepalive
@@ -140,9 +149,11 @@ class Bus:
         self._connack_error: str | None = None
         self._connected = threading.Event()
         self._closed = False
-        self._seq = itertools.count()
+        self._clock = StatusClock()
         self._status: tuple[int, str] | None = None
-        self._status_seq_lock = threading.Lock()
+        #: whether this node ever said it is online: a node that never was leaves no status behind
+        self._was_online = False
+        self._stop_beat = threading.Event()
         #: publishes not yet handed to the socket (QoS 0) or acknowledged (QoS 1/2), flushed by close()
         self._pending: deque[mqtt.MQTTMessageInfo] = deque()
         #: QoS 0 packets are written in order: the last one out means all are out
@@ -199,9 +210,15 @@ class Bus:
         if self._connack_error is not None:
             self._abort()
             raise BusError(f"broker {self.url} refused the connection: {self._connack_error}")
+        if self.node is not None:
+            # seq continues after whatever another process left on our status topic (StatusClock)
+            self.subscribe(status_topic(self.node), self._observe_status, timeout=timeout)
+            if self.heartbeat:
+                threading.Thread(target=self._beat, name=f"status heartbeat {self.node}", daemon=True).start()
 
     def _abort(self) -> None:
         self._closed = True
+        self._stop_beat.set()
         self._client.disconnect()
         self._client.loop_stop()
 
@@ -222,7 +239,7 @@ class Bus:
     def _on_pre_connect(self, client: mqtt.Client, userdata: Any) -> None:
         # The will is fixed at CONNECT, so each (re)connect gets a fresh offline message.
         if self.node is not None:
-            will = self._status_message(0, "")
+            will = self._status_message(0, WILL_DETAIL)
             client.will_set(status_topic(self.node), _payload(will), qos=1, retain=True)
 
     @_guarded
@@ -339,8 +356,22 @@ class Bus:
             raise ConfigError(f"status detail {detail!r} must be a string of at most 256 UTF-8 bytes")
         with self._lock:
             self._status = (int(state), detail)
+            self._was_online = self._was_online or state == State.ONLINE
         if self._connected.is_set():
             self._publish_status(int(state), detail)
+
+    def _observe_status(self, _topic: str, message: Any) -> None:
+        if isinstance(message, StatusMessage):
+            self._clock.observe(message.seq)
+
+    def _beat(self) -> None:
+        """Re-publish the node's status every ``heartbeat`` s, so late readers on any broker see it."""
+        assert self.heartbeat is not None
+        while not self._stop_beat.wait(self.heartbeat):
+            with self._lock:
+                status = self._status
+            if status is not None and self._connected.is_set() and not self._closed:
+                self._publish_status(*status)
 
     @property
     def status(self) -> tuple[int, str] | None:
@@ -349,8 +380,7 @@ class Bus:
 
     def _status_message(self, state: int, detail: str) -> Any:
         assert self.node is not None
-        with self._status_seq_lock:
-            seq = next(self._seq) % _SEQ_MODULO
+        seq = self._clock.next()
         return StatusMessage(
             state=State(state), detail=detail or None, source=self.node, seq=seq, stamp=now_us()
         )
@@ -366,6 +396,14 @@ class Bus:
             if info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS:
                 self._last_qos0 = info
         return info
+
+    def _clear_status(self) -> None:
+        """Delete the retained status (an empty retained payload, MQTT 3.1.1 §3.3.1.3)."""
+        assert self.node is not None
+        info = self._client.publish(status_topic(self.node), b"", qos=0, retain=True)
+        with self._lock:
+            if info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS:
+                self._last_qos0 = info
 
     # -- subscribing -----------------------------------------------------------------------
 
@@ -493,6 +531,8 @@ class Bus:
                 subs = self._match_cache[topic] = [s for s in self._subs if matches(s.pattern, topic)]
         if not subs:
             return
+        if not payload and topic.startswith(_STATUS_PREFIX):  # a node cleared its retained status
+            subs = [s for s in subs if s.raw]
         decoded: Any = None
         if any(not s.raw for s in subs):
             decoded = self._decode(topic, payload)
@@ -543,15 +583,24 @@ class Bus:
         """Whether close() was called."""
         return self._closed
 
-    def close(self, timeout: float = 2.0) -> None:
-        """Publish the node's offline status, disconnect cleanly (no will), end every queue; idempotent."""
+    def close(self, timeout: float = 2.0, detail: str = STOPPED) -> None:
+        """Say goodbye on the node's status topic, disconnect cleanly (no will), end every queue; idempotent.
+
+        A node that was online leaves ``offline`` with ``detail`` (retained); a node that never was
+        (its device never started) clears its retained status instead, so no stale "offline" stays.
+        """
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             sinks = list(self._sinks)
+            was_online = self._was_online
+        self._stop_beat.set()
         if self.node is not None and self._connected.is_set():
-            self._publish_status(0, "")
+            if was_online:
+                self._publish_status(0, detail)
+            else:
+                self._clear_status()
         # paho 2.2 can garble the last packets when disconnect() races the network thread's
         # writes, so everything published goes out (or times out) before the DISCONNECT.
         if not self._on_network_thread() and not self.flush(timeout):
@@ -601,11 +650,13 @@ def connect(
     reconnect_max: float = 30.0,
     queue_size: int = 1000,
     max_queued: int = 10_000,
+    heartbeat: float | None = DEFAULT_HEARTBEAT,
 ) -> Bus:
     """Connect to the broker at ``url`` and wait for its CONNACK (at most ``timeout`` seconds).
 
     ``node`` names this process on the bus: its status goes to ``ferhal/status/<node>`` (retained)
-    and its MQTT will is its own offline status. ConfigError for a bad URL or option, BusError when
+    and its MQTT will is its own offline status; the status is re-published every ``heartbeat``
+    seconds (0 or None: only on changes and reconnects). ConfigError for a bad URL or option, BusError when
     the broker cannot be reached or refuses.
     """
     if timeout <= 0:
@@ -618,6 +669,8 @@ def connect(
         raise ConfigError(f"queue_size {queue_size!r} must be at least 1")
     if max_queued < 1:
         raise ConfigError(f"max_queued {max_queued!r} must be at least 1 (QoS 1/2 publishes held by the client)")
+    if heartbeat is not None and not 0 <= heartbeat < float("inf"):
+        raise ConfigError(f"heartbeat {heartbeat!r} must be a number of seconds >= 0 (0: no heartbeat)")
     if not 1 <= keepalive <= 65535:
         raise ConfigError(f"keepalive {keepalive!r} must be 1..65535 seconds")
     bus = Bus(
@@ -630,6 +683,7 @@ def connect(
         reconnect_max=reconnect_max,
         queue_size=queue_size,
         max_queued=max_queued,
+        heartbeat=heartbeat,
     )
     bus._start(timeout)
     return bus

@@ -1,0 +1,132 @@
+"""Node statuses on a real broker: heartbeat, seq across processes, and what a clean exit leaves behind."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+
+from ferhal.protocol import State, StatusMessage
+
+import ferhal
+
+
+class Collect:
+    """A status handler that keeps every message (thread-safe)."""
+
+    def __init__(self) -> None:
+        self.items: list[StatusMessage] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, _topic: str, msg: object) -> None:
+        if isinstance(msg, StatusMessage):
+            with self.lock:
+                self.items.append(msg)
+
+    def snapshot(self) -> list[StatusMessage]:
+        with self.lock:
+            return list(self.items)
+
+
+def _serial_after(a: int, b: int) -> bool:
+    """RFC 1982 serial-number order modulo 2**32 (the oracle, written out here)."""
+    return 0 < (a - b) % 2**32 < 2**31
+
+
+def test_heartbeat_is_five_seconds_by_default(broker, closing) -> None:
+    bus = closing(ferhal.connect(broker.url, node="hb-default"))
+    assert bus.heartbeat == 5.0  # docs DECISIONS: "every 5 s by default"
+
+
+def test_heartbeat_republishes_the_status_retained(broker, closing, wait_for) -> None:
+    bus = closing(ferhal.connect(broker.url, node="hb", heartbeat=0.2))
+    watch = Collect()
+    watcher = closing(ferhal.connect(broker.url))
+    watcher.subscribe("ferhal/status/hb", watch)
+    bus.set_status(State.ONLINE, "beating")
+    wait_for(lambda: len([m for m in watch.snapshot() if m.detail == "beating"]) >= 4, what="heartbeats")
+    beats = [m for m in watch.snapshot() if m.detail == "beating"]
+    assert all(m.state is State.ONLINE and m.source == "hb" for m in beats)
+    assert all(_serial_after(b.seq, a.seq) for a, b in zip(beats, beats[1:], strict=False))
+    assert all(b.stamp > a.stamp for a, b in zip(beats, beats[1:], strict=False))
+    # retained: a subscriber arriving now gets a heartbeat newer than the first publication
+    late = Collect()
+    closing(ferhal.connect(broker.url)).subscribe("ferhal/status/hb", late)
+    wait_for(lambda: late.snapshot(), what="the retained status")
+    assert late.snapshot()[0].stamp > beats[0].stamp and late.snapshot()[0].detail == "beating"
+
+
+def test_heartbeat_can_be_turned_off(broker, closing, wait_for) -> None:
+    bus = closing(ferhal.connect(broker.url, node="hb-off", heartbeat=0))
+    watch = Collect()
+    closing(ferhal.connect(broker.url)).subscribe("ferhal/status/hb-off", watch)
+    bus.set_status(State.ONLINE, "one")
+    marker = closing(ferhal.connect(broker.url, node="hb-marker", heartbeat=0.1))
+    seen = Collect()
+    closing(ferhal.connect(broker.url)).subscribe("ferhal/status/hb-marker", seen)
+    marker.set_status(State.ONLINE, "tick")
+    wait_for(lambda: len(seen.snapshot()) >= 6, what="six beats of the marker (0.5 s)")
+    assert [m.detail for m in watch.snapshot()] == ["one"]
+
+
+def test_seq_never_goes_back_when_two_processes_share_a_status_topic(broker, closing, wait_for) -> None:
+    watch = Collect()
+    closing(ferhal.connect(broker.url)).subscribe("ferhal/status/shared", watch)
+    a = closing(ferhal.connect(broker.url, node="shared", heartbeat=0))
+    b = closing(ferhal.connect(broker.url, node="shared", heartbeat=0))
+    for i in range(6):
+        (a if i % 2 == 0 else b).set_status(State.ONLINE, f"step {i}")
+        wait_for(lambda i=i: any(m.detail == f"step {i}" for m in watch.snapshot()), what=f"step {i}")
+    steps = [m for m in watch.snapshot() if (m.detail or "").startswith("step")]
+    assert [m.detail for m in steps] == [f"step {i}" for i in range(6)]
+    assert all(_serial_after(y.seq, x.seq) for x, y in zip(steps, steps[1:], strict=False)), [m.seq for m in steps]
+
+
+def test_seq_of_a_restarted_node_is_after_the_last_one(broker, closing, wait_for) -> None:
+    watch = Collect()
+    closing(ferhal.connect(broker.url)).subscribe("ferhal/status/restarted", watch)
+    with ferhal.connect(broker.url, node="restarted", heartbeat=0) as first:
+        for i in range(5):
+            first.set_status(State.ONLINE, f"first {i}")
+    code = ("import ferhal, sys; b = ferhal.connect(sys.argv[1], node='restarted', heartbeat=0); "
+            "b.set_status(1, 'second'); b.close()")
+    subprocess.run([sys.executable, "-c", code, broker.url], check=True, timeout=60)
+    wait_for(lambda: any(m.detail == "second" for m in watch.snapshot()), what="the second process's status")
+    got = watch.snapshot()
+    last_first = next(m for m in got if m.detail == "stopped")  # the first process's goodbye
+    second = next(m for m in got if m.detail == "second")
+    assert _serial_after(second.seq, last_first.seq), (second.seq, last_first.seq)
+
+
+def _retained(broker_url: str, topic: str, closing, wait_for) -> list[object]:
+    """The retained payloads on ``topic`` (raw), known complete once a later retained marker arrived."""
+    got: list[object] = []
+    marker: list[object] = []
+    with ferhal.connect(broker_url) as pub:
+        pub.publish("ferhal/test/marker", b"m", qos=1, retain=True)
+    sub = closing(ferhal.connect(broker_url))
+    sub.subscribe(topic, lambda _t, p: got.append(p), raw=True)
+    sub.subscribe("ferhal/test/marker", lambda _t, p: marker.append(p), raw=True)
+    wait_for(lambda: marker, what="the marker")
+    return got
+
+
+def test_a_node_that_never_went_online_leaves_no_status(broker, closing, wait_for) -> None:
+    live = Collect()
+    watcher = closing(ferhal.connect(broker.url))
+    watcher.subscribe("ferhal/status/ghost", live)
+    bus = ferhal.connect(broker.url, node="ghost", heartbeat=0)
+    bus.set_status(State.FAULT, "waiting for /dev/ttyUSB0")
+    wait_for(lambda: live.snapshot(), what="the fault status")
+    bus.close()
+    assert _retained(broker.url, "ferhal/status/ghost", closing, wait_for) == []
+    assert watcher.stats.undecodable == 0  # the clearing (empty) payload is not a bad message
+
+
+def test_a_node_that_ran_says_stopped(broker, closing, wait_for) -> None:
+    with ferhal.connect(broker.url, node="ran", heartbeat=0) as bus:
+        bus.set_status(State.ONLINE, "working")
+    got = _retained(broker.url, "ferhal/status/ran", closing, wait_for)
+    assert len(got) == 1
+    msg = ferhal.protocol.decode(got[0])
+    assert (msg.state, msg.detail, msg.source) == (State.OFFLINE, "stopped", "ran")
