@@ -12,11 +12,22 @@ import sys
 import threading
 from dataclasses import dataclass
 
-from ferhal.bus import Bus, BusError, check_node, check_pattern, connect
-from ferhal.bus.cli import add_common_arguments, fail, setup_logging, stop_on_signals
+from ferhal.bus import Bus, BusError, check_node, check_pattern
+from ferhal.bus.cli import (
+    WAIT_RETRY,
+    add_common_arguments,
+    add_heartbeat_argument,
+    add_wait_argument,
+    broker_error,
+    connect_bus,
+    fail,
+    setup_logging,
+    stop_on_signals,
+)
+from ferhal.bus.status import clip, describe
 from ferhal.drivers import Driver, DriverPlugin, available_drivers, load_plugin
 from ferhal.errors import ConfigError
-from ferhal.protocol import ExpressionMessage
+from ferhal.protocol import ExpressionMessage, State
 from ferhal.protocol.errors import FerhalError
 
 PROG = "ferhal-drive"
@@ -44,7 +55,7 @@ def _driver_status(driver: Driver) -> tuple[int, str]:
         state, detail = driver.status
         return int(state), str(detail or "")
     except Exception as exc:
-        return 2, f"driver status failed: {type(exc).__name__}: {exc}"[:256]
+        return 2, clip(f"driver status failed: {type(exc).__name__}: {exc}")
 
 
 def run_driver_node(
@@ -67,16 +78,15 @@ def run_driver_node(
 
     def report() -> None:
         nonlocal last
-        now = _driver_status(driver)
+        state, detail = _driver_status(driver)
+        now = (state, clip(detail))
         if now != last:
-            detail = now[1].encode("utf-8")[:256].decode("utf-8", "ignore")
             try:
-                bus.set_status(now[0], detail)
+                bus.set_status(*now)
             except FerhalError as exc:
-                log.error("cannot publish status %r: %s", now, exc)
+                log.error("cannot publish status %s: %s", describe(*now), exc)
                 return
-            if last is not None:
-                log.info("driver status %s -> %s", last, now)
+            log.log(logging.WARNING if state == State.FAULT else logging.INFO, "status %s", describe(*now))
             last = now
             stats.status_changes += 1
 
@@ -129,13 +139,39 @@ def build_parser(plugin: type[DriverPlugin] | None = None) -> argparse.ArgumentP
     default_topic = plugin.default_topic if plugin is not None else "the driver's default"
     p.add_argument("--topic", help=f"expression topic to follow (default {default_topic})")
     p.add_argument("--node", help="node name on the bus, for ferhal/status/<node> (default NAME-driver)")
+    add_wait_argument(p, "the broker and the driver's device")
+    add_heartbeat_argument(p)
     if plugin is not None:
         plugin.add_arguments(p)
     return p
 
 
+def open_waiting(plugin: type[DriverPlugin], args: argparse.Namespace, bus: Bus, stop: threading.Event,
+                 *, wait: bool, retry: float = WAIT_RETRY) -> Driver | None:
+    """Open the driver; with ``wait``, retry every ``retry`` s (saying so once, as a fault status).
+
+    A ConfigError is never retried. Returns None when ``stop`` is set while waiting.
+    """
+    said = False
+    while True:
+        try:
+            return plugin.open_from_args(args)
+        except ConfigError:
+            raise
+        except Exception as exc:  # the driver's own error, whatever its class
+            if not wait:
+                raise
+            if not said:
+                detail = clip(f"waiting for the device (--wait), retrying every {retry:g} s: {exc}")
+                log.warning("status %s", describe(State.FAULT, detail))
+                bus.set_status(State.FAULT, detail)
+                said = True
+        if stop.wait(retry):
+            return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run ferhal-drive; 0 after a clean stop, 1 when it cannot start."""
+    """Run ferhal-drive; 0 after a clean stop, 2 for a configuration error, 1 when it cannot start."""
     argv = list(sys.argv[1:] if argv is None else argv)
     pre, _rest = _pre_parser().parse_known_args(argv)
     if pre.name is None or pre.name.startswith("-"):
@@ -144,28 +180,37 @@ def main(argv: list[str] | None = None) -> int:
     try:
         plugin = load_plugin(pre.name)
     except FerhalError as exc:
-        return fail(PROG, exc)
+        return fail(PROG, exc, 2)
     except Exception as exc:  # a broken entry point (e.g. the class it names does not exist)
         return fail(PROG, f"driver {pre.name!r} cannot be loaded: {type(exc).__name__}: {exc}")
     args = build_parser(plugin).parse_args(argv)
     setup_logging(args)
     topic = args.topic or plugin.default_topic
     node = args.node or f"{plugin.name}-driver"
-    try:
-        check_pattern(topic)
-        check_node(node)
-        bus = connect(args.broker, node=node)
-    except (ConfigError, BusError) as exc:
-        return fail(PROG, exc)
-    with bus:
+    with stop_on_signals() as stop:
         try:
-            driver = plugin.open_from_args(args)
-        except Exception as exc:  # the driver's own error, whatever its class: a one-line reason
-            return fail(PROG, f"cannot open driver {plugin.name!r}: {exc}")
-        with driver, stop_on_signals() as stop:
-            log.info("%s: showing expressions from %r on %s as node %r", plugin.name, topic, bus.url, node)
-            stats = run_driver_node(driver, bus, topic, stop)
-        log.info("stopped: %d shown, %d skipped, %d driver errors", stats.shown, stats.skipped, stats.errors)
+            check_pattern(topic)
+            check_node(node)
+            bus = connect_bus(args.broker, node, wait=args.wait, stop=stop, log=log, heartbeat=args.heartbeat)
+        except ConfigError as exc:
+            return fail(PROG, exc)
+        except BusError as exc:
+            return fail(PROG, broker_error(exc))
+        if bus is None:
+            return 0  # stopped while waiting for the broker
+        with bus:
+            try:
+                driver = open_waiting(plugin, args, bus, stop, wait=args.wait)
+            except ConfigError as exc:
+                return fail(PROG, f"cannot open driver {plugin.name!r}: {exc}", 2)
+            except Exception as exc:  # the driver's own error, whatever its class: a one-line reason
+                return fail(PROG, f"cannot open driver {plugin.name!r}: {exc}", 1)
+            if driver is None:
+                return 0  # stopped while waiting for the device
+            with driver:
+                log.info("%s: showing expressions from %r on %s as node %r", plugin.name, topic, bus.url, node)
+                stats = run_driver_node(driver, bus, topic, stop)
+            log.info("stopped: %d shown, %d skipped, %d driver errors", stats.shown, stats.skipped, stats.errors)
     return 0
 
 

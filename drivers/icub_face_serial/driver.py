@@ -20,6 +20,7 @@ import serial
 from ferhal.protocol import State
 from ferhal.protocol.categories import Expression
 
+from ferhal.bus.status import clip, describe
 from ferhal.drivers import Driver
 from ferhal.errors import ConfigError, DriverError
 
@@ -91,7 +92,8 @@ class IcubFaceDriver(Driver):
         self._attempt = 0
         self._last_full = time.monotonic()
         #: counters for status pages and tests
-        self.stats = {"commands": 0, "bytes": 0, "losses": 0, "reconnects": 0, "refreshes": 0, "rx_bytes": 0}
+        self.stats = {"commands": 0, "bytes": 0, "losses": 0, "reconnects": 0, "reconnect_attempts": 0,
+                      "refreshes": 0, "rx_bytes": 0}
         self._ser: serial.SerialBase | None = opener(port, self.line)
         self._set_status(ONLINE, self._online_detail())
         self._worker = threading.Thread(target=self._run, name=f"icub-face {port}", daemon=True)
@@ -107,7 +109,10 @@ class IcubFaceDriver(Driver):
                 raise DriverError(f"serial port {self.url}: driver is closed")
             commands = self.planner.plan(expr)
             if self._ser is not None and self._broken is None:
-                self._write(commands)
+                if commands and self._write(commands):
+                    log.info("%s: %s", expr.name.lower(), " ".join(c.text for c in commands))
+            else:
+                log.debug("%s: remembered while %s is away", expr.name.lower(), self.url)
 
     def commands_for(self, expression: Expression | str | int) -> list[Command]:
         """The full command sequence ``expression`` sends (no I/O)."""
@@ -149,11 +154,12 @@ class IcubFaceDriver(Driver):
     def _online_detail(self) -> str:
         return f"serial port {self.url} open ({self.line.label})"
 
-    def _set_status(self, state: State, detail: str, quiet: bool = False) -> None:
+    def _set_status(self, state: State, detail: str) -> None:
+        """Change the status; whoever publishes it (ferhal-drive) logs it, once per change."""
+        detail = clip(detail)
         if (state, detail) != (self._state, self._detail):
-            level = logging.DEBUG if quiet else logging.WARNING if state == FAULT else logging.INFO
-            log.log(level, "%s", detail)
-        self._state, self._detail = state, detail[:256]
+            log.debug("status %s", describe(state, detail))
+        self._state, self._detail = state, detail
 
     def _write(self, commands: list[Command]) -> bool:
         ser = self._ser
@@ -176,9 +182,12 @@ class IcubFaceDriver(Driver):
             return False
         return True
 
-    def _write_full(self) -> None:
-        if self._write(self.planner.full()):
+    def _write_full(self) -> bool:
+        commands = self.planner.full()
+        if self._write(commands):
             self._last_full = time.monotonic()
+            return True
+        return False
 
     def _lost(self, reason: str) -> None:
         if self._broken is not None or self._ser is None:
@@ -187,7 +196,7 @@ class IcubFaceDriver(Driver):
         self._loss = reason
         self.stats["losses"] += 1
         self.planner.forget()
-        self._set_status(FAULT, f"serial port {self.url} lost ({reason}); reconnecting")
+        self._set_status(FAULT, f"serial port {self.url} lost ({reason}); retrying every {self.backoff.maximum:g} s")
         _cancel_read(self._ser)
         self._cond.notify_all()
 
@@ -265,6 +274,7 @@ class IcubFaceDriver(Driver):
         """One reconnect attempt after its backoff delay; False when the worker should stop."""
         with self._cond:
             self._attempt += 1
+            self.stats["reconnect_attempts"] += 1
             attempt = self._attempt
             limit = self.backoff.attempts
             if limit is not None and attempt > limit:
@@ -277,14 +287,8 @@ class IcubFaceDriver(Driver):
                 return False
         try:
             ser = self._opener(self.url, self.line)
-        except DriverError as exc:
-            cause = exc.__cause__ or exc
-            with self._cond:
-                self._set_status(
-                    FAULT,
-                    f"serial port {self.url} lost ({self._loss}); reconnect {attempt} failed: {cause}",
-                    quiet=attempt > 1,
-                )
+        except (DriverError, ConfigError) as exc:  # the status stays as it is: one change, not one per try
+            log.debug("serial port %s: reconnect %d failed: %s", self.url, attempt, exc.__cause__ or exc)
             return True
         with self._cond:
             if self._closed:
@@ -294,7 +298,8 @@ class IcubFaceDriver(Driver):
             self.stats["reconnects"] += 1
             self.planner.forget()
             self._set_status(ONLINE, self._online_detail())
-            self._write_full()
+            if self.planner.wanted and self._write_full():
+                log.info("restored the face: %s", " ".join(c.text for c in self.planner.full()))
         return True
 
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass, fields
 import serial
 
 from ferhal.errors import ConfigError, DriverError
+from ferhal.serial_hints import serial_hint
 
 if sys.platform != "win32":
     import termios
@@ -100,6 +101,18 @@ def open_serial(url: str, settings: LineSettings) -> serial.SerialBase:
             f"serial port {url}: the tty refused {settings.label} ({exc.args[-1]}): a pseudo-terminal "
             "cannot take 7 data bits or parity, and refuses the request when nothing else changes"
         ) from exc
-    except (serial.SerialException, OSError, ValueError) as exc:
-        raise DriverError(f"serial port {url}: cannot open with {settings.label}: {exc}") from exc
+    except ValueError as exc:  # pyserial's word for a setting or URL it cannot take: permanent
+        raise ConfigError(f"serial port {url}: cannot open with {settings.label}: {exc}") from exc
+    except (serial.SerialException, OSError) as exc:
+        raise DriverError(
+            f"serial port {url}: cannot open with {settings.label}: {_strip_errno(exc)}; "
+            f"{serial_hint(url, exc, 'icub-face')}"
+        ) from exc
     return port
+
+
+def _strip_errno(exc: BaseException) -> str:
+    """pyserial's text without its ``[Errno N]`` prefixes, which say nothing to a reader."""
+    import re
+
+    return re.sub(r"\[Errno \d+\] ", "", str(exc))

@@ -13,6 +13,7 @@ from urllib.parse import urlsplit
 
 from ferhal.protocol.categories import Expression
 
+from ferhal.bus.status import clip
 from ferhal.drivers import Driver
 from ferhal.errors import ConfigError, DriverError
 
@@ -151,6 +152,9 @@ class PepperLeds(Driver):
                     return  # the reconnect thread restores the desired colour
                 calls = self._planner.plan_colour(colour)
             self._issue(link, calls)
+        if calls:
+            log.info("%s: %s", Expression.parse(expression).name.lower(),
+                     ", ".join(f"{c.args[0]} #{c.args[1]:06x}" for c in calls))
 
     def close(self) -> None:
         """Stop reconnecting and close the session; idempotent."""
@@ -261,9 +265,9 @@ class PepperLeds(Driver):
             link.alive = False
             self._planner.forget()
             if not self._closed.is_set():
-                self._status = (FAULT, f"lost {self.url}: {reason}; reconnecting")
+                self._status = (FAULT, clip(f"lost {self.url}: {reason}; retrying every {self._backoff[1]:g} s"))
         self._count("disconnects")
-        log.warning("lost NAOqi at %s: %s", self.url, reason)
+        log.debug("lost NAOqi at %s: %s", self.url, reason)  # ferhal-drive logs the status change
         self._lost.set()
 
     def _reconnect_loop(self) -> None:
@@ -289,10 +293,10 @@ class PepperLeds(Driver):
                 link = self._connect()
             except Exception as exc:  # FerhalError, or a robot answering nonsense: keep retrying
                 self._count("connect_failures")
-                with self._state_lock:
-                    if not self._closed.is_set():
-                        self._status = (FAULT, f"{exc}; retrying in {delay:.1f} s")
-                log.info("reconnect to %s failed: %s; retrying in %.1f s", self.url, exc, delay)
+                with self._state_lock:  # the status changed once, at the loss: not once per attempt
+                    if not self._closed.is_set() and self._status[0] != FAULT:
+                        self._status = (FAULT, clip(f"{exc}; retrying every {self._backoff[1]:g} s"))
+                log.debug("reconnect to %s failed: %s; retrying in %.1f s", self.url, exc, delay)
                 self._closed.wait(delay)
                 delay = min(delay * 2, self._backoff[1])
                 continue
@@ -306,7 +310,7 @@ class PepperLeds(Driver):
                     calls = self._planner.plan_colour(self._desired) if self._desired is not None else []
                     self._status = (ONLINE, f"reconnected to {self.url}")
                 self._count("reconnects")
-                log.info("reconnected to %s; restoring colour", self.url)
+                log.debug("reconnected to %s; restoring colour", self.url)
                 self._issue(link, calls)
             return
 

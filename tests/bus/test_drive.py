@@ -144,6 +144,8 @@ class RecordingPlugin(DriverPlugin):
     def open_from_args(cls, args: argparse.Namespace) -> Driver:
         if args.fail_on == Expression.NEUTRAL:
             raise ferhal.DriverError("no such device /dev/ttyFAKE")
+        if args.fail_on == Expression.DISGUST:
+            raise ferhal.ConfigError("bad option")
         return cls.open(fail_on=args.fail_on)
 
 
@@ -178,14 +180,17 @@ def test_drive_main_runs_until_sigint(broker, closing, monkeypatch, wait_for) ->
 def test_drive_main_cannot_start(broker, monkeypatch, free_port, capsys) -> None:
     import ferhal.drive as drive
 
-    assert drive.main(["no-such-driver", "--broker", broker.url]) == 1
+    assert drive.main(["no-such-driver", "--broker", broker.url]) == 2  # usage: exit 2, never restarted
     assert "unknown driver 'no-such-driver'" in capsys.readouterr().err
     monkeypatch.setattr(drive, "load_plugin", lambda name: RecordingPlugin)
     assert drive.main(["recording", "--broker", f"mqtt://127.0.0.1:{free_port()}"]) == 1
-    assert capsys.readouterr().err.startswith("ferhal-drive: cannot reach broker")
+    err = capsys.readouterr().err
+    assert err.startswith("ferhal-drive: cannot reach broker") and "`ferhal-broker`" in err
     assert drive.main(["recording", "--broker", broker.url, "--fail-on", "neutral"]) == 1
     assert "cannot open driver 'recording': no such device /dev/ttyFAKE" in capsys.readouterr().err
-    assert drive.main(["recording", "--broker", broker.url, "--node", "Bad Node"]) == 1
+    assert drive.main(["recording", "--broker", broker.url, "--fail-on", "disgust", "--wait"]) == 2
+    assert "cannot open driver 'recording': bad option" in capsys.readouterr().err
+    assert drive.main(["recording", "--broker", broker.url, "--node", "Bad Node"]) == 2
     assert "node 'Bad Node'" in capsys.readouterr().err
 
     def broken_entry_point(name: str) -> type[DriverPlugin]:

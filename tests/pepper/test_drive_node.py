@@ -53,7 +53,7 @@ def test_node_with_unknown_group_exits_with_one_line(broker, mock: NaoqiLedsMock
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
-    assert proc.returncode == 1
+    assert proc.returncode == 2  # a configuration error (DECISIONS: exit 2, never restarted)
     assert "TailLeds" in err and err.strip().count("\n") == 0, err
 
 
