@@ -1,30 +1,38 @@
 """ferhal-link: bridge a device link (serial or CAN) carrying protocol v1 to the bus, both ways.
 
-From the device: status messages go to ``ferhal/status/<name>`` (retained), anything else to
-``--up-topic``. To the device: every message on ``--topic`` (default
-``ferhal/expressions/<name>``). The core (:class:`LinkBridge`) takes a publish callable and is
-tested without a broker; :class:`LinkRunner` owns the device, reopening it with backoff when it
-goes away; :func:`main` is the command line.
+From the device: status messages go to ``ferhal/status/<name>`` (retained, re-sequenced and in
+the link's name, the device's own fields in the detail), anything else to ``--up-topic``. To the
+device: every message on ``--topic`` (default ``ferhal/expressions/<name>``), through a bounded
+drop-oldest queue and a writer thread, so a device that stops reading never stalls the bus. The
+core (:class:`LinkBridge`) takes a publish callable and is tested without a broker;
+:class:`LinkRunner` owns the device, reopening it with backoff when it goes away; :func:`main` is
+the command line.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import re
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable
 from typing import Any, Protocol
 
+from ferhal.bus.queues import MessageStream
+from ferhal.bus.status import StatusClock, clip
 from ferhal.errors import ConfigError, DriverError
 from ferhal.protocol import DEFAULT_MAX_MESSAGE, Deframer, Message, State, StatusMessage, frame, now_us
 from ferhal.protocol.errors import FerhalError
+from ferhal.serial_hints import serial_hint
 
 PROG = "ferhal-link"
 log = logging.getLogger("ferhal.link")
 
-Publish = Callable[[str, Message, bool], Any]  # (topic, message, retain)
+Publish = Callable[[str, Message | bytes, bool], Any]  # (topic, message, retain)
+#: messages waiting for the device; beyond this the oldest are dropped (and counted)
+QUEUE_SIZE = 100
 
 
 class DeviceLink(Protocol):
@@ -46,29 +54,76 @@ class DeviceLink(Protocol):
 
 
 class LinkBridge:
-    """Routes messages between one device and the bus; knows nothing of serial ports or MQTT."""
+    """Routes messages between one device and the bus; knows nothing of serial ports or MQTT.
 
-    def __init__(self, name: str, publish: Publish, *, up_topic: str | None = None) -> None:
+    Statuses from the device are relayed in the link's name (``source``) with the link's own
+    ``seq`` (:class:`ferhal.bus.status.StatusClock`), so a device that restarts its counter, or a
+    restarted link, never makes the topic's ``seq`` go back; the device's source, seq and stamp go
+    into the detail.
+    """
+
+    def __init__(self, name: str, publish: Publish, *, up_topic: str | None = None, source: str | None = None,
+                 queue_size: int = QUEUE_SIZE) -> None:
         self.name = name
+        self.source = source or f"{name}-link"[:32]
         self.publish = publish
         self.status_topic = f"ferhal/status/{name}"
         self.up_topic = up_topic or f"ferhal/devices/{name}"
         self.device: DeviceLink | None = None
         self.counts: Counter[str] = Counter()
+        self.clock = StatusClock()
+        self.queue = MessageStream(queue_size)
+        self.ever_connected = False
         self._lock = threading.Lock()
-        self._seq = 0
+        self._last_status: tuple[int, str] | None = None
+        self._last_sent = 0.0
 
     def from_device(self, msg: Message) -> None:
-        """A message the device sent: status to its retained topic, the rest to the up topic."""
+        """A message the device sent: status to its retained topic (relayed), the rest to the up topic."""
         if isinstance(msg, StatusMessage):
-            self.publish(self.status_topic, msg, True)
+            fields = f" (from {msg.source or '-'} seq {msg.seq} stamp {msg.stamp})"
+            detail = clip(msg.detail or "", 256 - len(fields.encode())) + fields
+            self._publish_status(int(msg.state), detail)
             self.counts["status_up"] += 1
         else:
             self.publish(self.up_topic, msg, False)
             self.counts["up"] += 1
 
+    def _publish_status(self, state: int, detail: str) -> None:
+        msg = StatusMessage(state=State(state), detail=detail or None, source=self.source, seq=self.clock.next(),
+                            stamp=now_us())
+        self._last_status, self._last_sent = (state, detail), time.monotonic()
+        self.publish(self.status_topic, msg, True)
+
+    def observe(self, msg: Message) -> None:
+        """A status seen on the device's topic (maybe from an earlier link): continue after its seq."""
+        if isinstance(msg, StatusMessage):
+            self.clock.observe(msg.seq)
+
+    def heartbeat(self, period: float) -> None:
+        """Re-publish the device's last status when nothing was relayed for ``period`` s (a lost device
+        cannot send its own heartbeat)."""
+        if self._last_status is not None and time.monotonic() - self._last_sent >= period:
+            self._publish_status(*self._last_status)
+
+    def enqueue(self, msg: Message) -> None:
+        """Queue a bus message for the device without ever blocking (the oldest is dropped when full)."""
+        self.queue.put(("", msg))
+
+    @property
+    def queue_dropped(self) -> int:
+        """Messages for the device dropped because it did not take them fast enough."""
+        return self.queue.dropped
+
+    def write_loop(self, stop: threading.Event) -> None:
+        """The writer thread: deliver queued messages to the device until ``stop`` is set."""
+        while not stop.is_set():
+            item = self.queue.get(timeout=0.2)
+            if item is not None:
+                self.deliver(item[1])
+
     def deliver(self, msg: Message) -> bool:
-        """Send a bus message to the device; False (and counted) when the device is not there."""
+        """Send a bus message to the device now; False (and counted) when the device is not there."""
         with self._lock:
             device = self.device
             if device is None:
@@ -79,7 +134,9 @@ class LinkBridge:
                 device.send(msg)
             except (OSError, FerhalError) as exc:
                 self.counts["down_failed"] += 1
-                log.warning("sending to %s failed: %s", device.where, exc)
+                n = self.counts["down_failed"]
+                if n <= 10 or n % 1000 == 0:
+                    log.warning("sending to %s failed: %s [%d so far]", device.where, exc, n)
                 return False
         self.counts["down"] += 1
         return True
@@ -88,13 +145,19 @@ class LinkBridge:
         """Set (or clear) the open device that deliver() writes to."""
         with self._lock:
             self.device = device
+            if device is not None:
+                self.ever_connected = True
 
     def device_lost(self, reason: str) -> None:
         """Publish the device's offline status on its behalf (it cannot say so itself)."""
-        self._seq = (self._seq + 1) % (1 << 32)
-        detail = f"link lost: {reason}".encode()[:256].decode("utf-8", "ignore")
-        msg = StatusMessage(state=State.OFFLINE, detail=detail, source=self.name, seq=self._seq, stamp=now_us())
-        self.publish(self.status_topic, msg, True)
+        self._publish_status(State.OFFLINE, clip(f"link lost: {reason}"))
+
+    def goodbye(self) -> None:
+        """At a clean stop: the device is offline; a device that never connected leaves no status at all."""
+        if self.ever_connected:
+            self.device_lost(f"{PROG} stopped")
+        else:
+            self.publish(self.status_topic, b"", True)  # clears the retained "unavailable" status
 
 
 # ------------------------------------------------------------------ device links
@@ -108,8 +171,12 @@ class SerialDevice:
 
         try:
             self.port = serial.serial_for_url(url, baudrate=baud, timeout=0.1, write_timeout=2.0)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise DriverError(f"cannot open serial port {url!r}: {exc}") from exc
+        except ValueError as exc:  # pyserial's word for a URL or setting it cannot take: permanent
+            raise ConfigError(f"serial port {url!r}: {exc}") from exc
+        except (serial.SerialException, OSError) as exc:
+            reason = re.sub(r"\[Errno \d+\] ", "", str(exc))
+            raise DriverError(f"cannot open serial port {url!r}: {reason}; {serial_hint(url, exc, 'led-board')}") \
+                from exc
         self.where = url
         self.deframer = Deframer(max_message_size=max_message_size)
         self._serial = serial
@@ -124,7 +191,8 @@ class SerialDevice:
                 raise DriverError(f"write to {self.where} failed: {exc}") from exc
 
     def recv(self, timeout: float) -> list[Message]:
-        self.port.timeout = timeout
+        if self.port.timeout != timeout:  # setting it reconfigures the tty: only when it changes
+            self.port.timeout = timeout
         try:
             chunk = self.port.read(max(1, self.port.in_waiting))
         except (self._serial.SerialException, OSError, TypeError) as exc:
@@ -157,8 +225,11 @@ class CanDevice:
                         fd=kw.get("fd", False), max_message_size=kw.get("max_message_size"))
         try:
             self.link = CanLink(cfg, interface=kw["interface"], channel=kw["channel"])
+        except ImportError as exc:
+            raise ConfigError(str(exc)) from exc
         except (FerhalError, OSError) as exc:
-            raise DriverError(f"cannot open CAN {kw['interface']}:{kw['channel']}: {exc}") from exc
+            raise DriverError(f"cannot open CAN {kw['interface']}:{kw['channel']}: {exc} "
+                              "(is the interface up? ip link set <channel> up)") from exc
         self.where = f"{kw['interface']}:{kw['channel']} rx=0x{cfg.rx_id:X} tx=0x{cfg.tx_id:X}"
 
     def send(self, msg: Message) -> None:
@@ -184,7 +255,12 @@ class CanDevice:
 
 
 class LinkRunner:
-    """Keeps a device open (reopening with exponential backoff) and pumps its messages to the bridge."""
+    """Keeps a device open (reopening with exponential backoff) and pumps its messages to the bridge.
+
+    ``wait=False`` makes a device that cannot be opened the first time an error (:meth:`run` raises
+    its DriverError); once it was open, a lost device is always reopened. A ConfigError (a setting
+    the device can never take) is raised at once, never retried.
+    """
 
     def __init__(
         self,
@@ -197,6 +273,7 @@ class LinkRunner:
         poll: float = 0.2,
         on_state: Callable[[int, str], Any] | None = None,
         report_every: float = 1.0,
+        wait: bool = True,
     ) -> None:
         self.bridge = bridge
         self.on_state = on_state
@@ -208,6 +285,7 @@ class LinkRunner:
         self.backoff_min = backoff_min
         self.backoff_max = backoff_max
         self.poll = poll
+        self.wait = wait
         self.opens = 0
         self.dropped = 0  # bad frames over every connection so far
 
@@ -218,17 +296,25 @@ class LinkRunner:
         while not self.stop.is_set():
             try:
                 device = self.open_device()
+            except ConfigError:
+                raise
             except FerhalError as exc:
+                if not self.wait and self.opens == 0:
+                    raise
                 if not lost_reported:
-                    log.warning("device %s unavailable: %s (retrying)", self.bridge.name, exc)
+                    what = "waiting for the device (--wait)" if self.opens == 0 else "device unavailable"
+                    log.warning("%s %s: %s; retrying, at most %g s apart", what, self.bridge.name, exc,
+                                self.backoff_max)
                     self.bridge.device_lost(str(exc))
-                    self._report(State.FAULT, f"device unavailable: {exc}", force=True)
+                    self._report(State.FAULT, f"{what}: {exc}", force=True)
                     lost_reported = True
                 self.stop.wait(delay)
                 delay = min(delay * 2, self.backoff_max)
                 continue
             self.opens += 1
-            log.info("device %s connected on %s", self.bridge.name, device.where)
+            lost_reported = False
+            log.info("device %s connected on %s: %s <-> %s", self.bridge.name, device.where,
+                     self.bridge.status_topic, self.bridge.up_topic)
             self.bridge.attach(device)
             self._report(State.ONLINE, f"connected to {device.where}", force=True)
             reason = self._pump(device)
@@ -245,11 +331,14 @@ class LinkRunner:
             self.stop.wait(delay)
 
     def _report(self, state: int, what: str, *, force: bool = False, device: DeviceLink | None = None) -> None:
-        """Tell on_state (the link's own bus status) what is going on, with the bad-frame count."""
+        """Tell on_state (the link's own bus status) what is going on, with the bad-frame and drop counts."""
         if self.on_state is None:
             return
         total = self.dropped + (device.dropped if device is not None else 0)
-        now = (int(state), f"{what}; bad frames {total}"[:256])
+        counts = self.bridge.counts
+        dropped = self.bridge.queue_dropped + counts["down_failed"] + counts["down_dropped"]
+        tail = f"; bad frames {total}; dropped {dropped} for the device"
+        now = (int(state), clip(what, 256 - len(tail.encode())) + tail)
         if now == self._reported or (not force and time.monotonic() - self._reported_at < self.report_every):
             return
         self._reported, self._reported_at = now, time.monotonic()
@@ -281,10 +370,12 @@ def _int(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ferhal.bus.cli import add_common_arguments
+    from ferhal.bus.cli import add_common_arguments, add_heartbeat_argument, add_wait_argument, positive_int
 
     p = argparse.ArgumentParser(prog=PROG, description="Bridge a protocol-v1 device (serial or CAN) to the bus.")
     add_common_arguments(p)
+    add_wait_argument(p, "the broker and the device")
+    add_heartbeat_argument(p)
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--serial", metavar="URL", help="serial port or pyserial URL (/dev/ttyUSB0, socket://h:p)")
     where.add_argument("--can-channel", metavar="CH", help="CAN channel (e.g. can0, or a virtual channel name)")
@@ -292,20 +383,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--can-interface", default="socketcan", help="python-can interface (default socketcan)")
     p.add_argument("--rx-id", type=_int, default=0x7E8, help="CAN ID the device sends on (default 0x7E8)")
     p.add_argument("--tx-id", type=_int, default=0x7E0, help="CAN ID the device listens on (default 0x7E0)")
-    p.add_argument("--extended-id", action="store_true", help="29-bit CAN IDs")
-    p.add_argument("--fd", action="store_true", help="CAN FD frames (64 bytes)")
+    p.add_argument("--extended-id", action="store_true", help="29-bit CAN IDs (default 11-bit)")
+    p.add_argument("--fd", action="store_true", help="CAN FD frames of 64 bytes (default classic CAN)")
     p.add_argument("--name", required=True, help="the device's name: ferhal/status/<name>, ferhal/expressions/<name>")
     p.add_argument("--topic", help="topic whose messages go to the device (default ferhal/expressions/<name>)")
     p.add_argument("--up-topic", help="topic for the device's non-status messages (default ferhal/devices/<name>)")
-    p.add_argument("--max-message", type=int, default=DEFAULT_MAX_MESSAGE, help="serial receive limit in bytes")
-    p.add_argument("--backoff-max", type=float, default=10.0, help="longest wait between reopen attempts (s)")
+    p.add_argument("--max-message", type=positive_int, default=DEFAULT_MAX_MESSAGE,
+                   help=f"serial receive limit in bytes (default {DEFAULT_MAX_MESSAGE})")
+    p.add_argument("--queue", type=positive_int, default=QUEUE_SIZE,
+                   help=f"messages waiting for a slow device; the oldest are dropped beyond (default {QUEUE_SIZE})")
+    p.add_argument("--backoff-max", type=float, default=10.0,
+                   help="longest wait between reopen attempts in seconds (default 10)")
     return p
 
 
+def _check_can(args: argparse.Namespace) -> None:
+    """The CAN settings that can never work, refused before anything starts (ConfigError)."""
+    from ferhal.protocol.can import CanConfig
+
+    try:
+        import can
+        import isotp  # noqa: F401
+    except ImportError as exc:
+        raise ConfigError(f"--can-channel needs the CAN extra ({exc.name or 'python-can, can-isotp'} is "
+                          "missing): pip install 'ferhal[can]'") from None
+    if args.can_interface not in can.VALID_INTERFACES:
+        known = ", ".join(sorted(can.VALID_INTERFACES))
+        raise ConfigError(f"unknown CAN interface {args.can_interface!r}: python-can knows {known}")
+    CanConfig(rx_id=args.rx_id, tx_id=args.tx_id, extended_id=args.extended_id, fd=args.fd)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the bridge until SIGINT/SIGTERM; 1 with a one-line reason when it cannot start."""
-    from ferhal.bus import BusError, check_node, check_pattern, check_topic, connect
-    from ferhal.bus.cli import fail, setup_logging, stop_on_signals
+    """Run the bridge until SIGINT/SIGTERM; 2 for a configuration error, 1 when it cannot start."""
+    from ferhal.bus import BusError, check_node, check_pattern, check_topic
+    from ferhal.bus.cli import broker_error, connect_bus, fail, setup_logging, stop_on_signals
 
     args = build_parser().parse_args(argv)
     setup_logging(args)
@@ -314,14 +425,14 @@ def main(argv: list[str] | None = None) -> int:
         topic = check_pattern(args.topic or f"ferhal/expressions/{name}")
         up_topic = check_topic(args.up_topic or f"ferhal/devices/{name}")
         node = check_node(f"{name}-link"[:32])
-        if args.max_message < 1:
-            raise ConfigError(f"--max-message {args.max_message}: must be at least 1")
-        if not args.serial:  # the IDs are configuration: refused now, not retried in the reopen loop
-            from ferhal.protocol.can import CanConfig
-
-            CanConfig(rx_id=args.rx_id, tx_id=args.tx_id, extended_id=args.extended_id, fd=args.fd)
+        if args.baud < 1:
+            raise ConfigError(f"--baud {args.baud}: a baud rate must be a positive number of bits per second")
+        if not 0 < args.backoff_max < float("inf"):
+            raise ConfigError(f"--backoff-max {args.backoff_max}: must be a finite number of seconds > 0")
+        if not args.serial:  # configuration: refused now, not retried in the reopen loop
+            _check_can(args)
     except FerhalError as exc:
-        return fail(PROG, exc)
+        return fail(PROG, exc, 2)
 
     def open_device() -> DeviceLink:
         if args.serial:
@@ -329,25 +440,56 @@ def main(argv: list[str] | None = None) -> int:
         return CanDevice(interface=args.can_interface, channel=args.can_channel, rx_id=args.rx_id,
                          tx_id=args.tx_id, extended_id=args.extended_id, fd=args.fd)
 
-    try:
-        bus = connect(args.broker, node=node)
-    except (BusError, ConfigError) as exc:
-        return fail(PROG, exc)
-    with bus, stop_on_signals() as stop:
-        bridge = LinkBridge(name, lambda t, m, retain: bus.publish(t, m, qos=1 if retain else 0, retain=retain),
-                            up_topic=up_topic)
-        runner = LinkRunner(bridge, open_device, stop, backoff_max=args.backoff_max, on_state=bus.set_status)
-
-        def to_device(_topic: str, msg: Message) -> None:
-            bridge.deliver(msg)
-
-        bus.subscribe(topic, to_device)
-        log.info("%s: %s <-> %s / %s", PROG, args.serial or args.can_channel, topic, bridge.status_topic)
-        runner.run()
-        bridge.device_lost("ferhal-link stopped")
-        log.info("stopped: %s; bad frames %d", dict(bridge.counts), runner.dropped)
-    # closing the bus waits for its own offline status (QoS 1), so the device's goes out before it
+    with stop_on_signals() as stop:
+        try:
+            bus = connect_bus(args.broker, node, wait=args.wait, stop=stop, log=log, heartbeat=args.heartbeat)
+        except ConfigError as exc:
+            return fail(PROG, exc)
+        except BusError as exc:
+            return fail(PROG, broker_error(exc))
+        if bus is None:
+            return 0  # stopped while waiting for the broker
+        with bus:
+            bridge = LinkBridge(name, lambda t, m, retain: bus.publish(t, m, qos=1 if retain else 0, retain=retain),
+                                up_topic=up_topic, source=node, queue_size=args.queue)
+            runner = LinkRunner(bridge, open_device, stop, backoff_max=args.backoff_max, on_state=bus.set_status,
+                                wait=args.wait)
+            bus.subscribe(bridge.status_topic, lambda _t, m: bridge.observe(m))  # seq goes on from what is there
+            bus.subscribe(topic, lambda _t, m: bridge.enqueue(m))  # never blocks the network thread
+            writer_stop = threading.Event()
+            threads = [threading.Thread(target=bridge.write_loop, args=(writer_stop,), name="link writer",
+                                        daemon=True)]
+            if args.heartbeat:
+                threads.append(threading.Thread(target=_beat, args=(bridge, args.heartbeat, writer_stop),
+                                                name="link heartbeat", daemon=True))
+            for t in threads:
+                t.start()
+            log.debug("%s: %s <-> %s / %s", PROG, args.serial or args.can_channel, topic, bridge.status_topic)
+            try:
+                runner.run()
+            except ConfigError as exc:
+                return fail(PROG, exc)
+            except FerhalError as exc:  # no device at start, without --wait
+                return fail(PROG, f"{exc}; or pass --wait to wait for it", 1)
+            finally:
+                writer_stop.set()
+                bridge.queue.close()
+                for t in threads:
+                    t.join(timeout=5)
+                bridge.goodbye()
+            counts = dict(bridge.counts, queue_dropped=bridge.queue_dropped)
+            log.info("stopped: %s; bad frames %d", counts, runner.dropped)
+    # closing the bus flushes the device's status (QoS 1) before its own goodbye
     return 0
+
+
+def _beat(bridge: LinkBridge, period: float, stop: threading.Event) -> None:
+    """Re-publish the device's last status when it has been quiet for a heartbeat period."""
+    while not stop.wait(min(period, 1.0)):
+        try:
+            bridge.heartbeat(period)
+        except FerhalError as exc:
+            log.debug("heartbeat for %s: %s", bridge.name, exc)
 
 
 if __name__ == "__main__":

@@ -145,7 +145,8 @@ def test_ferhal_link_end_to_end_over_a_broker(broker, closing, wait_for, tmp_pat
         bus = closing(ferhal.connect(broker.url, node="e2e-test"))
         seen: list[StatusMessage] = []
         bus.subscribe("ferhal/status/led1", lambda _t, m: seen.append(m))
-        wait_for(lambda: any(m.source == "led1" and m.state is State.ONLINE for m in seen), what="board online")
+        wait_for(lambda: any(m.source == "led1-link" and m.state is State.ONLINE and "(from led1 seq" in m.detail
+                             for m in seen), what="board online, relayed by the link")
         wait_for(lambda: bus.publish("ferhal/expressions/led1", expr(Expression.HAPPY)) and any(
             "showing happy #ffd700" in (m.detail or "") for m in seen), what="happy via the bus")
         link_status: list[StatusMessage] = []
@@ -168,7 +169,7 @@ def test_ferhal_link_end_to_end_over_a_broker(broker, closing, wait_for, tmp_pat
 def test_ferhal_link_refuses_bad_arguments() -> None:
     proc = subprocess.run([sys.executable, "-m", "ferhal.link", "--serial", "loop://", "--name", "Bad Name"],
                           capture_output=True, text=True, timeout=30)
-    assert proc.returncode == 1 and "Bad Name" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert proc.returncode == 2 and "Bad Name" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     proc = subprocess.run([sys.executable, "-m", "ferhal.link", "--name", "x"], capture_output=True, text=True,
                           timeout=30)
     assert proc.returncode == 2  # argparse: --serial or --can-channel is required
@@ -198,7 +199,8 @@ def test_ferhal_link_counts_bad_frames_and_routes_by_kind(broker, closing, wait_
         reference = Deframer()
         assert reference.feed(burst) == [status, up]
         os.write(master, burst)
-        wait_for(lambda: ("ferhal/status/dev", status) in got, what="device status on its topic")
+        wait_for(lambda: any(t == "ferhal/status/dev" and m.detail == "hello (from dev seq 1 stamp 2)"
+                             and m.source == "dev-link" for t, m in got), what="device status on its topic")
         wait_for(lambda: ("ferhal/devices/dev", up) in got, what="device expression on the up topic")
         bad_frames = f"bad frames {reference.dropped}"
         wait_for(lambda: any(t == "ferhal/status/dev-link" and bad_frames in (m.detail or "") for t, m in got),
@@ -237,6 +239,6 @@ def test_link_refuses_bad_can_ids_in_one_line(free_port, args, rule) -> None:
          "--broker", f"mqtt://127.0.0.1:{free_port()}", *args],
         capture_output=True, text=True, timeout=60,
     )
-    assert proc.returncode == 1, proc.stderr
+    assert proc.returncode == 2, proc.stderr  # a configuration error
     assert rule in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
