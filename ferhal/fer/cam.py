@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from ferhal import ConfigError, FerhalError
-from ferhal.bus.cli import add_common_arguments, setup_logging
+from ferhal.bus import BusError
+from ferhal.bus.cli import add_common_arguments, add_wait_argument, broker_error, connect_bus, setup_logging
 from ferhal.bus.topics import check_topic
 from ferhal.protocol import Encoding, FrameMessage, State, next_seq, now_us
 from ferhal.protocol.messages import check_source
@@ -178,17 +179,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--count", type=int, default=0, help="stop after this many frames (0 = no limit)")
     p.add_argument("--node", default=None, help="node name for ferhal/status/<node> (default cam-<camera>)")
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
+    add_wait_argument(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ferhal-cam``."""
-    import ferhal
-
     args = build_parser().parse_args(argv)
     setup_logging(args)
     topic = args.topic or f"ferhal/frames/{args.camera}"
     stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     try:
         if not 1 <= args.quality <= 100:
             raise ConfigError(f"--quality {args.quality}: must be 1..100")
@@ -197,12 +199,15 @@ def main(argv: list[str] | None = None) -> int:
         check_source(args.camera)
         frames = open_source(args.source, loop=args.loop)
         pacer = Pacer(args.fps, stop)
-        bus = ferhal.connect(args.broker, node=args.node or f"cam-{args.camera}")
+        bus = connect_bus(args.broker, args.node or f"cam-{args.camera}", wait=args.wait, stop=stop, log=log)
+    except BusError as exc:
+        print(f"ferhal-cam: cannot start: {broker_error(exc)}", file=sys.stderr)
+        return 1
     except (FerhalError, OSError, ImportError) as exc:
         print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
         return 1
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    if bus is None:
+        return 0  # stopped while waiting for the broker
     seq = sent = 0
     try:
         bus.set_status(State.ONLINE, f"{args.source} -> {topic} at {args.fps:g} fps")

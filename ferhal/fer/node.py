@@ -16,7 +16,15 @@ from collections import Counter, deque
 from typing import Any
 
 from ferhal import FerhalError
-from ferhal.bus.cli import add_common_arguments, setup_logging
+from ferhal.bus import BusError
+from ferhal.bus.cli import (
+    add_common_arguments,
+    add_wait_argument,
+    broker_error,
+    connect_bus,
+    positive_int,
+    setup_logging,
+)
 from ferhal.bus.topics import check_pattern, check_topic
 from ferhal.protocol import Expression, ExpressionMessage, State, next_seq, now_us
 from ferhal.protocol.messages import check_source
@@ -142,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--source", default=None, help="source name in messages (default: last part of --output)")
     p.add_argument("--node", default="fer", help="node name for ferhal/status/<node> (default %(default)s)")
-    p.add_argument("--threads", type=int, default=1, help="onnxruntime and OpenCV threads (default 1)")
+    p.add_argument("--threads", type=positive_int, default=1, help="onnxruntime and OpenCV threads (default 1)")
     p.add_argument("--window", type=int, default=6, help="smoothing window N (default 6)")
     p.add_argument("--min-count", type=int, default=3, help="smoothing: the mode needs this many (default 3)")
     p.add_argument("--fallback", default="neutral", help="smoothing fallback category (default neutral)")
@@ -157,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--status-interval", type=float, default=2.0, help="seconds between status updates")
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
+    add_wait_argument(p)
     return p
 
 
@@ -164,13 +173,14 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ferhal-fer``."""
     import cv2
 
-    import ferhal
-
     from .detect import DetectorConfig
 
     args = build_parser().parse_args(argv)
     setup_logging(args)
     source = args.source or args.output.rstrip("/").rsplit("/", 1)[-1]
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     try:
         check_pattern(args.input)  # checked now, not at the first frame or face
         check_topic(args.output)
@@ -187,13 +197,15 @@ def main(argv: list[str] | None = None) -> int:
             track=args.track,
             smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)),
         )
-        bus = ferhal.connect(args.broker, node=args.node)
+        bus = connect_bus(args.broker, args.node, wait=args.wait, stop=stop, log=log)
+    except BusError as exc:
+        print(f"ferhal-fer: cannot start: {broker_error(exc)}", file=sys.stderr)
+        return 1
     except (FerhalError, OSError, ImportError) as exc:
         print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
         return 1
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    if bus is None:
+        return 0  # stopped while waiting for the broker
     try:
         latest = bus.latest(args.input)
         bus.set_status(State.ONLINE, f"model {recognizer.model.info.name}, waiting for {args.input}")
