@@ -15,3 +15,7 @@ class DriverError(FerhalError):
 
 class ModelError(FerhalError):
     """A FER model is missing, malformed, or lacks the metadata ferhal needs."""
+
+
+class MissingExtraError(DriverError, ConfigError):
+    """An optional extra is not installed (``pip install 'ferhal[EXTRA]'``): permanent, never retried."""

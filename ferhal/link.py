@@ -22,7 +22,7 @@ from typing import Any, Protocol
 
 from ferhal.bus.queues import MessageStream
 from ferhal.bus.status import StatusClock, clip
-from ferhal.errors import ConfigError, DriverError
+from ferhal.errors import ConfigError, DriverError, MissingExtraError
 from ferhal.protocol import DEFAULT_MAX_MESSAGE, Deframer, Message, State, StatusMessage, frame, now_us
 from ferhal.protocol.errors import FerhalError
 from ferhal.serial_hints import serial_hint
@@ -226,7 +226,7 @@ class CanDevice:
         try:
             self.link = CanLink(cfg, interface=kw["interface"], channel=kw["channel"])
         except ImportError as exc:
-            raise ConfigError(str(exc)) from exc
+            raise MissingExtraError(str(exc)) from exc
         except (FerhalError, OSError) as exc:
             raise DriverError(f"cannot open CAN {kw['interface']}:{kw['channel']}: {exc} "
                               "(is the interface up? ip link set <channel> up)") from exc
@@ -405,8 +405,8 @@ def _check_can(args: argparse.Namespace) -> None:
         import can
         import isotp  # noqa: F401
     except ImportError as exc:
-        raise ConfigError(f"--can-channel needs the CAN extra ({exc.name or 'python-can, can-isotp'} is "
-                          "missing): pip install 'ferhal[can]'") from None
+        raise MissingExtraError(f"--can-channel needs the CAN extra ({exc.name or 'python-can, can-isotp'} is "
+                                "missing): pip install 'ferhal[can]'") from None
     if args.can_interface not in can.VALID_INTERFACES:
         known = ", ".join(sorted(can.VALID_INTERFACES))
         raise ConfigError(f"unknown CAN interface {args.can_interface!r}: python-can knows {known}")

@@ -15,7 +15,7 @@ from ferhal.protocol.categories import Expression
 
 from ferhal.bus.status import clip
 from ferhal.drivers import Driver
-from ferhal.errors import ConfigError, DriverError
+from ferhal.errors import ConfigError, DriverError, MissingExtraError
 
 from .core import LedCall, LedConfig, LedPlanner
 
@@ -32,7 +32,7 @@ def import_qi() -> Any:
     try:
         import qi
     except ImportError as exc:
-        raise DriverError(
+        raise MissingExtraError(
             f"the Pepper driver needs libqi's Python bindings (package 'qi'), not installed ({exc}); "
             "install them with: pip install 'ferhal[naoqi]'"
         ) from exc

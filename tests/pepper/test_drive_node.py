@@ -73,3 +73,13 @@ def test_node_cannot_start_without_a_robot(broker, free_port, args: list[str], r
             proc.kill()
             proc.wait(timeout=10)
     assert proc.returncode == rc and says in err, err
+
+
+def test_a_missing_qi_is_one_line_naming_the_extra_and_exit_2(broker) -> None:
+    code = ("import sys; sys.modules['qi'] = None; from ferhal.drive import main; "
+            "sys.exit(main(sys.argv[1:]))")
+    proc = subprocess.run([sys.executable, "-c", code, "pepper", "--url", "tcp://127.0.0.1:9", "--broker",
+                           broker.url, "--wait"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2  # not retried by --wait: installing the extra is what helps
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "pip install 'ferhal[naoqi]'" in lines[0], proc.stderr
