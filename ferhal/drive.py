@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
             check_node(node)
             bus = connect_bus(args.broker, node, wait=args.wait, stop=stop, log=log, heartbeat=args.heartbeat)
         except ConfigError as exc:
-            return fail(PROG, exc)
+            return fail(PROG, exc, 2)
         except BusError as exc:
             return fail(PROG, broker_error(exc))
         if bus is None:

@@ -444,7 +444,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             bus = connect_bus(args.broker, node, wait=args.wait, stop=stop, log=log, heartbeat=args.heartbeat)
         except ConfigError as exc:
-            return fail(PROG, exc)
+            return fail(PROG, exc, 2)
         except BusError as exc:
             return fail(PROG, broker_error(exc))
         if bus is None:
@@ -468,7 +468,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 runner.run()
             except ConfigError as exc:
-                return fail(PROG, exc)
+                return fail(PROG, exc, 2)
             except FerhalError as exc:  # no device at start, without --wait
                 return fail(PROG, f"{exc}; or pass --wait to wait for it", 1)
             finally:

@@ -141,13 +141,9 @@ def stop_on_signals(event: threading.Event | None = None) -> Iterator[threading.
             signal.signal(sig, previous)
 
 
-def fail(prog: str, reason: object, code: int | None = None) -> int:
-    """Print the one-line reason a tool cannot start, and return its exit status.
-
-    ``code`` defaults to 2 for a ConfigError (a configuration or usage error) and 1 otherwise.
-    """
-    if code is None:
-        code = EXIT_CONFIG if isinstance(reason, ConfigError) else EXIT_FAILURE
+def fail(prog: str, reason: object, code: int = EXIT_FAILURE) -> int:
+    """Print the one-line reason a tool cannot start, and return ``code`` (pass EXIT_CONFIG, 2, for a
+    configuration or usage error)."""
     line = " ".join(str(reason).split("\n"))
     print(f"{prog}: {line}", file=sys.stderr)
     return code
