@@ -74,8 +74,15 @@ def test_seq_never_goes_back_when_two_processes_share_a_status_topic(broker, clo
     closing(ferhal.connect(broker.url)).subscribe("ferhal/status/shared", watch)
     a = closing(ferhal.connect(broker.url, node="shared", heartbeat=0))
     b = closing(ferhal.connect(broker.url, node="shared", heartbeat=0))
+    # what each publisher has seen on its topic (its handlers run after its own seq bookkeeping)
+    heard = {"a": Collect(), "b": Collect()}
+    a.subscribe("ferhal/status/shared", heard["a"])
+    b.subscribe("ferhal/status/shared", heard["b"])
     for i in range(6):
         (a if i % 2 == 0 else b).set_status(State.ONLINE, f"step {i}")
+        for who in ("a", "b"):
+            wait_for(lambda i=i, w=who: any(m.detail == f"step {i}" for m in heard[w].snapshot()),
+                     what=f"{who} hearing step {i}")
         wait_for(lambda i=i: any(m.detail == f"step {i}" for m in watch.snapshot()), what=f"step {i}")
     steps = [m for m in watch.snapshot() if (m.detail or "").startswith("step")]
     assert [m.detail for m in steps] == [f"step {i}" for i in range(6)]
