@@ -110,11 +110,13 @@ def test_no_broker_says_how_to_start_one(mock: IcubFaceMock, free_port) -> None:
     assert "--wait" in line
 
 
-def test_a_bad_option_of_the_driver_is_exit_2(broker, mock: IcubFaceMock) -> None:
-    proc = subprocess.run([sys.executable, "-m", "ferhal.drive", "icub", "--port", mock.path, "--baud", "-5",
-                           "--broker", broker.url, "--wait"], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2  # a configuration error: not retried, even with --wait
-    assert "baudrate" in _one_line(proc.stderr)
+def test_a_bad_option_of_the_driver_is_exit_2(broker, mock: IcubFaceMock, tmp_path: Path) -> None:
+    mapping = tmp_path / "bad.toml"
+    mapping.write_text('[happy]\nemotion = "nosuch"\n')
+    proc = subprocess.run([sys.executable, "-m", "ferhal.drive", "icub", "--port", mock.path, "--mapping",
+                           str(mapping), "--broker", broker.url, "--wait"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2  # a configuration error found at open: not retried, even with --wait
+    assert "'nosuch'" in _one_line(proc.stderr)
 
 
 def test_wait_waits_for_the_broker_and_then_the_board(broker, tmp_path: Path, closing, wait_for) -> None:
