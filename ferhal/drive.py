@@ -121,6 +121,8 @@ def _pre_parser() -> argparse.ArgumentParser:
     p.add_argument("--broker")
     p.add_argument("--topic")
     p.add_argument("--node")
+    p.add_argument("--wait", action="store_true")
+    p.add_argument("--heartbeat")
     p.add_argument("-v", "--verbose", action="count", default=0)
     p.add_argument("-q", "--quiet", action="count", default=0)
     return p

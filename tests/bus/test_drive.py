@@ -168,7 +168,7 @@ def test_drive_main_runs_until_sigint(broker, closing, monkeypatch, wait_for) ->
 
     t = threading.Thread(target=feed, daemon=True)
     t.start()
-    rc = drive.main(["recording", "--broker", broker.url, "--fail-on", "fear", "-q"])
+    rc = drive.main(["--heartbeat", "3", "--wait", "recording", "--broker", broker.url, "--fail-on", "fear", "-q"])
     t.join(timeout=10)
     assert rc == 0
     driver = RecordingPlugin.opened[0]
@@ -199,3 +199,10 @@ def test_drive_main_cannot_start(broker, monkeypatch, free_port, capsys) -> None
     monkeypatch.setattr(drive, "load_plugin", broken_entry_point)
     assert drive.main(["broken", "--broker", broker.url]) == 1
     assert "driver 'broken' cannot be loaded: AttributeError" in capsys.readouterr().err
+
+
+def test_the_driver_name_is_found_after_wait_and_heartbeat() -> None:
+    import ferhal.drive as drive
+
+    pre, _ = drive._pre_parser().parse_known_args(["--heartbeat", "3", "--wait", "icub", "--port", "loop://"])
+    assert pre.name == "icub"
