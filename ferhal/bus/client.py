@@ -212,7 +212,10 @@ class Bus:
             raise BusError(f"broker {self.url} refused the connection: {self._connack_error}")
         if self.node is not None:
             # seq continues after whatever another process left on our status topic (StatusClock)
-            self.subscribe(status_topic(self.node), self._observe_status, timeout=timeout)
+            try:
+                self.subscribe(status_topic(self.node), self._observe_status, timeout=timeout)
+            except BusError as exc:  # a broker whose ACL forbids it: seq then follows the clock alone
+                log.debug("not reading back %s: %s", status_topic(self.node), exc)
             if self.heartbeat:
                 threading.Thread(target=self._beat, name=f"status heartbeat {self.node}", daemon=True).start()
 

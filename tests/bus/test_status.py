@@ -137,3 +137,19 @@ def test_a_node_that_ran_says_stopped(broker, closing, wait_for) -> None:
     assert len(got) == 1
     msg = ferhal.protocol.decode(got[0])
     assert (msg.state, msg.detail, msg.source) == (State.OFFLINE, "stopped", "ran")
+
+
+def test_a_broker_refusing_the_status_read_back_still_lets_the_node_connect(broker, closing, monkeypatch) -> None:
+    from ferhal.bus import Bus, BusError
+
+    original = Bus.subscribe
+
+    def refusing(self, pattern, handler, **kw):  # what a broker whose ACL forbids the read-back answers
+        if pattern.startswith("ferhal/status/"):
+            raise BusError(f"broker {self.url} refused the subscription to {pattern!r}")
+        return original(self, pattern, handler, **kw)
+
+    monkeypatch.setattr(Bus, "subscribe", refusing)
+    bus = closing(ferhal.connect(broker.url, node="no-readback", heartbeat=0))
+    bus.set_status(State.ONLINE, "up")  # seq then follows the clock alone
+    assert bus.status == (State.ONLINE, "up")
