@@ -25,6 +25,7 @@ from ferhal.bus.cli import (
     stop_on_signals,
 )
 from ferhal.bus.status import clip, describe
+from ferhal.clihelp import finish
 from ferhal.drivers import Driver, DriverPlugin, available_drivers, load_plugin
 from ferhal.errors import ConfigError
 from ferhal.protocol import ExpressionMessage, State
@@ -145,7 +146,7 @@ def build_parser(plugin: type[DriverPlugin] | None = None) -> argparse.ArgumentP
     add_heartbeat_argument(p)
     if plugin is not None:
         plugin.add_arguments(p)
-    return p
+    return finish(p)
 
 
 def open_waiting(plugin: type[DriverPlugin], args: argparse.Namespace, bus: Bus, stop: threading.Event,

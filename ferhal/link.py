@@ -22,6 +22,7 @@ from typing import Any, Protocol
 
 from ferhal.bus.queues import MessageStream
 from ferhal.bus.status import StatusClock, clip
+from ferhal.clihelp import finish
 from ferhal.errors import ConfigError, DriverError, MissingExtraError
 from ferhal.protocol import DEFAULT_MAX_MESSAGE, Deframer, Message, State, StatusMessage, frame, now_us
 from ferhal.protocol.errors import FerhalError
@@ -394,7 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"messages waiting for a slow device; the oldest are dropped beyond (default {QUEUE_SIZE})")
     p.add_argument("--backoff-max", type=float, default=10.0,
                    help="longest wait between reopen attempts in seconds (default 10)")
-    return p
+    return finish(p)
 
 
 def _check_can(args: argparse.Namespace) -> None:

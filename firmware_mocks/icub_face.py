@@ -1,6 +1,6 @@
-"""``ferhal-mock icub-face``: an iCub classic face board on a pseudo-terminal (HARDWARE.md §2).
+"""``ferhal-mock icub-face``: an iCub classic face board on a pseudo-terminal (docs/HARDWARE.md §2).
 
-Written from HARDWARE.md alone (it imports no driver code), so a driver tested against it can
+Written from docs/HARDWARE.md alone (it imports no driver code), so a driver tested against it can
 fail for real. The board reads fixed 3-byte commands (``L``/``R``/``M``/``S`` + two uppercase
 hex digits, no terminator), resynchronises on garbage, and sends nothing back. A pty cannot
 carry 7E1 (Linux forces 8N1 on ptys) but keeps the speed the host set, so the mock checks the
@@ -411,7 +411,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--text", action="store_true", help="print the face as text after every change")
     parser.add_argument("-v", "--verbose", action="count", default=0)
     parser.add_argument("-q", "--quiet", action="store_true")
-    args = parser.parse_args(argv)
+    from ferhal.clihelp import finish  # --version and help defaults, as every ferhal command
+
+    args = finish(parser).parse_args(argv)
     level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)

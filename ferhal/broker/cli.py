@@ -12,6 +12,7 @@ import ssl
 import sys
 import time
 
+from ferhal.clihelp import finish
 from ferhal.errors import ConfigError, FerhalError
 
 log = logging.getLogger("ferhal.broker")
@@ -32,7 +33,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="TOML config file (see README, broker)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (debug)")
     p.add_argument("-q", "--quiet", action="count", default=0, help="less logging")
-    return p
+    return finish(p)
 
 
 def _passwd(argv: list[str]) -> int:
@@ -43,7 +44,7 @@ def _passwd(argv: list[str]) -> int:
     )
     p.add_argument("file")
     p.add_argument("user")
-    args = p.parse_args(argv)
+    args = finish(p).parse_args(argv)
     from ferhal.broker.auth import set_password
 
     if sys.stdin.isatty():

@@ -7,6 +7,7 @@ import logging
 import signal
 import sys
 
+from ferhal.clihelp import finish
 from ferhal.errors import ConfigError, FerhalError
 
 from .model import check_broker_url, load_topology, parse_set_options
@@ -35,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "SIGINT/SIGTERM)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging (default: info)")
     p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only, for the children too")
-    return p
+    return finish(p)
 
 
 def _error(text: str) -> None:
