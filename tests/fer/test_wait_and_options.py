@@ -17,8 +17,8 @@ def test_threads_0_is_a_bad_option(free_port) -> None:
     proc = subprocess.run([sys.executable, "-m", "ferhal.fer.node", "--threads", "0", "--broker",
                            f"mqtt://127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr  # a usage error, not "the model cannot load"
-    last = proc.stderr.strip().splitlines()[-1]
-    assert last == "ferhal-fer: error: argument --threads: '0' must be at least 1", proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "argument --threads: '0' must be at least 1" in lines[0], proc.stderr
     assert "cannot load" not in proc.stderr
 
 
