@@ -23,7 +23,7 @@ def test_one_info_line_per_expression_shown_with_the_commands(mock: IcubFaceMock
     caplog.set_level(logging.INFO, logger="ferhal")
     drv = open_icub(port=mock.path)
     caplog.clear()
-    drv.show("fear")  # HARDWARE.md §2: fear is L04 R04 M66
+    drv.show("fear")  # docs/HARDWARE.md §2: fear is L04 R04 M66
     assert mock.wait_for(lambda m: len(m.commands) == 3)
     drv.show("fear")  # already shown: nothing sent, nothing said
     drv.show("disgust")  # L01 R01 M66: the mouth is already 66

@@ -16,7 +16,7 @@ def test_one_info_line_per_expression_shown_with_the_group_colours(mock: NaoqiLe
     caplog.set_level(logging.INFO, logger="ferhal")
     d = open_pepper(url=mock.url, fade=0.0)
     caplog.clear()
-    d.show("happy")  # HARDWARE.md §3: happy is green, sad blue
+    d.show("happy")  # docs/HARDWARE.md §3: happy is green, sad blue
     d.show("happy")  # the same colour again: no call, no line
     d.show("sad")
     assert wait_until(lambda: mock.colour("ChestLeds") == 0x0000FF)
