@@ -11,6 +11,7 @@ import signal
 import ssl
 import sys
 import time
+from pathlib import Path
 
 from ferhal.clihelp import finish
 from ferhal.errors import ConfigError, FerhalError
@@ -31,6 +32,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--host", help="address to listen on (default 127.0.0.1; 0.0.0.0 for every interface)")
     p.add_argument("--port", type=int, help="plain MQTT port (default 1883; 0 picks a free one)")
     p.add_argument("--config", metavar="FILE", help="TOML config file (see README, broker)")
+    p.add_argument("--persistence", metavar="DIR",
+                   help="keep retained messages and persistent sessions in DIR, durable before each "
+                   "acknowledgement (persistence mode sync; default: in memory only)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (debug)")
     p.add_argument("-q", "--quiet", action="count", default=0, help="less logging")
     return finish(p)
@@ -101,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
             cfg.host = args.host
         if args.port is not None:
             cfg.port = args.port
+        if args.persistence is not None:
+            cfg.persistence_path = Path(args.persistence).resolve()
+            cfg.persistence_mode = "sync"
         broker = Broker(cfg.validate())
     except ConfigError as exc:
         print(f"ferhal-broker: {exc}", file=sys.stderr)

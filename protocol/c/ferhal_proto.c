@@ -12,6 +12,14 @@
 
 typedef char ferhal_float_is_32_bits[(sizeof(float) == 4) ? 1 : -1];
 
+/* Helpers called from ferhal_decode stay out of line, so their cursors and items do not all
+ * add up in the decoder's own stack frame (that is what bounds the worst-case stack). */
+#if defined(__GNUC__)
+#define NOINLINE __attribute__((noinline))
+#else
+#define NOINLINE
+#endif
+
 /* ====================================================================== floats */
 
 /* Round a real given as sign, unbiased exponent e and 53-bit significand sig (hidden bit at
@@ -149,6 +157,7 @@ typedef struct {
     const uint8_t *p;
     size_t pos;
     size_t end;
+    uint8_t trusted; /* re-reading input already checked: text is not validated again */
 } reader;
 
 /* One item's head. For strings val is the length and payload the offset of the bytes; for
@@ -162,6 +171,13 @@ typedef struct {
 
 #define MAX_DEPTH 2
 
+#ifdef FERHAL_COUNT_STEPS
+unsigned long ferhal_steps;
+#define STEP() (ferhal_steps++)
+#else
+#define STEP() ((void)0)
+#endif
+
 /* Read the head of the item at r->pos and move past it (and past a string's bytes). depth is
  * how many containers enclose the item. Checks everything the Python codec checks while parsing:
  * reserved/indefinite forms, tags, lengths that run past the end, UTF-8, nesting. */
@@ -169,9 +185,17 @@ static int read_head(reader *r, item *it, int depth)
 {
     uint8_t ib;
     size_t left;
+    STEP();
     if (r->pos >= r->end)
         return FERHAL_E_TRUNCATED;
     ib = r->p[r->pos++];
+    if (ib < 0x18u) { /* a small unsigned integer: most keys and values, so the short way */
+        it->major = 0;
+        it->ai = ib;
+        it->val = ib;
+        it->payload = r->pos;
+        return FERHAL_OK;
+    }
     it->major = (uint8_t)(ib >> 5);
     it->ai = (uint8_t)(ib & 0x1fu);
     left = r->end - r->pos;
@@ -200,7 +224,7 @@ static int read_head(reader *r, item *it, int depth)
     case 3:
         if (it->val > left)
             return FERHAL_E_TRUNCATED;
-        if (it->major == 3 && !utf8_valid(r->p + r->pos, (size_t)it->val))
+        if (it->major == 3 && !r->trusted && !utf8_valid(r->p + r->pos, (size_t)it->val))
             return FERHAL_E_BAD_UTF8;
         r->pos += (size_t)it->val;
         return FERHAL_OK;
@@ -344,6 +368,7 @@ static void key_of(const reader *r, const item *it, keyval *k)
 
 static int key_equal(const keyval *a, const keyval *b)
 {
+    STEP();
     if (a->cls != b->cls || a->cls == K_OTHER)
         return 0;
     switch (a->cls) {
@@ -354,23 +379,31 @@ static int key_equal(const keyval *a, const keyval *b)
     case K_NONE:
         return 1;
     default:
+#ifdef FERHAL_COUNT_STEPS
+        if (a->n == b->n)
+            ferhal_steps += a->n / 8u; /* memcmp: about one step per 8 bytes */
+#endif
         return a->n == b->n && (a->n == 0u || memcmp(a->s, b->s, a->n) == 0);
     }
 }
 
-/* Skip the rest of an item whose head was read at depth (0 or 1 for containers): its
- * contents are scalars (deeper containers are rejected) and a map's keys must be distinct. */
-static int skip_contents(reader *r, const item *it, int depth)
+/* Skip the rest of an item whose head was read at depth 1 (a value or key of the message map):
+ * its contents are scalars (deeper containers are rejected). With check set, a map's pair count
+ * is bounded (FERHAL_MAX_NESTED_PAIRS) and its keys must be distinct: at most 32 * 31 / 2 key
+ * comparisons, each re-reading two scalar heads, so the work stays linear in the input. */
+static NOINLINE int skip_contents(reader *r, const item *it, int depth, int check)
 {
     uint64_t i, j, count;
     item sub;
     int rc;
     if (it->major != 4u && it->major != 5u)
         return FERHAL_OK;
-    count = it->major == 5u ? 2u * it->val : it->val;
     if (depth != 1)
-        return FERHAL_E_ARG; /* only the message map's values are skipped this way */
-    if (it->major == 4u) {
+        return FERHAL_E_ARG; /* only the message map's keys and values are skipped this way */
+    if (it->major == 5u && check && it->val > FERHAL_MAX_NESTED_PAIRS)
+        return FERHAL_E_TOO_MANY_UNKNOWN;
+    count = it->major == 5u ? 2u * it->val : it->val;
+    if (it->major == 4u || !check) {
         for (i = 0; i < count; i++) {
             rc = read_head(r, &sub, depth + 1);
             if (rc)
@@ -393,6 +426,7 @@ static int skip_contents(reader *r, const item *it, int depth)
                 r2.p = r->p;
                 r2.pos = first;
                 r2.end = kpos;
+                r2.trusted = 1;
                 for (j = 0; j < i; j++) {
                     item ks, vs;
                     if (read_head(&r2, &ks, depth + 1) || read_head(&r2, &vs, depth + 1))
@@ -416,13 +450,14 @@ static int skip_contents(reader *r, const item *it, int depth)
 
 
 /* Read one uint from a value head. */
-static int get_uint(const reader *r, size_t pos, uint64_t *v)
+static NOINLINE int get_uint(const reader *r, size_t pos, uint64_t *v)
 {
     reader c;
     item it;
     c.p = r->p;
     c.pos = pos;
     c.end = r->end;
+    c.trusted = 1;
     if (read_head(&c, &it, 1) || it.major != 0u)
         return FERHAL_E_WRONG_TYPE;
     *v = it.val;
@@ -437,6 +472,13 @@ static int half_of_item(const item *it, uint16_t *h, int is_signed)
     uint64_t mag;
     if (it->major != 7u || it->ai < 25u || it->ai > 27u)
         return FERHAL_E_WRONG_TYPE;
+    if (it->ai == 25u) { /* already a half (what encoders send): range-check its bits */
+        uint16_t hb = (uint16_t)it->val, hmag = (uint16_t)(hb & 0x7fffu);
+        if (hmag > 0x3c00u || ((hb >> 15) && hmag != 0u && !is_signed))
+            return FERHAL_E_OUT_OF_RANGE; /* > 1.0, inf, NaN, or negative where it may not be */
+        *h = hb;
+        return FERHAL_OK;
+    }
     b = f64_bits_of(it);
     mag = b & ~(UINT64_C(1) << 63);
     if (mag > UINT64_C(0x3ff0000000000000)) /* > 1.0, inf, NaN */
@@ -465,17 +507,36 @@ static const field FIELDS[] = {
 };
 #define NFIELDS (sizeof FIELDS / sizeof FIELDS[0])
 
+/* The required keys of each kind as bits (FIELDS' required column): kind, seq, stamp, source and
+ * category; the four frame keys; state. */
+#define REQ_COMMON ((1ul << 0) | (1ul << 1) | (1ul << 2) | (1ul << 3))
+static const uint32_t REQUIRED[4] = {
+    0, REQ_COMMON | (1ul << 10), REQ_COMMON | (1ul << 20) | (1ul << 21) | (1ul << 22) | (1ul << 23),
+    REQ_COMMON | (1ul << 30),
+};
+
+/* FIELDS' index + 1 for each key below NKNOWN (0: not a field), so lookups take no search. */
+static const uint8_t FIELD_AT[NKNOWN] = {
+    0, 1, 2, 3, 0, 0, 0, 0, 0, 0, 4, 5, 6, 7, 8, 9, 10, 11, 12, 0, 13, 14, 15, 16, 0, 0, 0, 0, 0, 0, 17, 18,
+};
+
 static const field *field_for(unsigned key, unsigned kind)
 {
-    size_t i;
-    for (i = 0; i < NFIELDS; i++)
-        if (FIELDS[i].key == key && (FIELDS[i].kind == 0u || FIELDS[i].kind == kind))
-            return &FIELDS[i];
-    return NULL;
+    const field *f;
+    if (key >= NKNOWN || !FIELD_AT[key])
+        return NULL;
+    f = &FIELDS[FIELD_AT[key] - 1u];
+    return (f->kind == 0u || f->kind == kind) ? f : NULL;
+}
+
+/* A key this decoder knows for some kind (0, the common keys and every kind's own). */
+static int known_key(uint64_t key)
+{
+    return key == 0u || (key < NKNOWN && FIELD_AT[key] != 0u);
 }
 
 /* Check the CBOR type of a known key's value (what the value is, not its range). */
-static int check_wire(const reader *r, size_t pos, uint8_t wt)
+static NOINLINE int check_wire(const reader *r, size_t pos, uint8_t wt)
 {
     reader c;
     item it, el;
@@ -483,6 +544,7 @@ static int check_wire(const reader *r, size_t pos, uint8_t wt)
     c.p = r->p;
     c.pos = pos;
     c.end = r->end;
+    c.trusted = 1;
     if (read_head(&c, &it, 1))
         return FERHAL_E_MALFORMED; /* cannot happen: already parsed */
     switch (wt) {
@@ -526,12 +588,18 @@ static int source_ok(const uint8_t *s, size_t n)
     return 1;
 }
 
+#ifndef FERHAL_NO_FRAMES
 static const uint8_t CHANNELS[5] = {0, 0, 3, 3, 1};
+#endif
 
-/* x in [lo, 1] before rounding (NaN fails every comparison). */
+/* x in [lo, 1] before rounding; NaN is out. On the bits, so a soft-float target needs no float
+ * comparison routines: |x| <= 1.0 is magnitude bits <= 0x3f800000, and -0.0 counts as 0. */
 static int real_ok(float x, int is_signed)
 {
-    return x <= 1.0f && (is_signed ? x >= -1.0f : x >= 0.0f);
+    uint32_t b, mag;
+    memcpy(&b, &x, 4);
+    mag = b & 0x7fffffffu;
+    return mag <= 0x3f800000u && (is_signed || !(b >> 31) || mag == 0u);
 }
 
 /* Range checks shared by encoder and decoder, in the reference's order. */
@@ -562,6 +630,9 @@ static int check_message(const ferhal_message *m)
         return FERHAL_OK;
     }
     case FERHAL_KIND_FRAME: {
+#ifdef FERHAL_NO_FRAMES
+        return FERHAL_E_UNSUPPORTED;
+#else
         const ferhal_frame *f = &m->u.frame;
         if (f->width < 1u || f->width > FERHAL_MAX_DIMENSION || f->height < 1u || f->height > FERHAL_MAX_DIMENSION
             || f->encoding > 4u)
@@ -575,6 +646,7 @@ static int check_message(const ferhal_message *m)
             return FERHAL_E_BAD_RAW_SIZE;
         }
         return FERHAL_OK;
+#endif
     }
     case FERHAL_KIND_STATUS: {
         const ferhal_status *s = &m->u.status;
@@ -595,15 +667,42 @@ static int check_message(const ferhal_message *m)
     }
 }
 
+/* Zero *m field by field: a small target's size-optimised memset goes byte by byte, and this is
+ * on the path of every decode. */
+static void clear_message(ferhal_message *m)
+{
+    unsigned i;
+    m->seq = 0;
+    m->stamp = 0;
+    m->u.expr.category = 0;
+    m->u.expr.raw = 0;
+    m->u.expr.present = 0;
+    m->u.expr.confidence = 0.0f;
+    m->u.expr.valence = 0.0f;
+    m->u.expr.arousal = 0.0f;
+    for (i = 0; i < 8u; i++) {
+        m->u.expr.scores[i] = 0.0f;
+        m->u.expr.votes[i] = 0;
+    }
+    for (i = 0; i < 4u; i++)
+        m->u.expr.face[i] = 0;
+    m->u.expr.frame = 0;
+}
+
 int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
 {
     reader r;
     item top, it;
-    size_t valpos[NKNOWN]; /* offset of each known key's value; 0: absent (offset 0 is the map) */
+    size_t valpos[NKNOWN]; /* offset of each key's value below NKNOWN, where its bit in seen is set */
+    uint32_t seen = 0;
+    size_t bigpos[FERHAL_MAX_UNKNOWN_KEYS]; /* offsets of the keys >= NKNOWN seen so far */
     uint64_t i, npairs, kind;
     size_t first;
     int rc;
-    unsigned k;
+    unsigned k, nunknown = 0, nbig = 0, early_kind = 0;
+    uint64_t key;
+    size_t vpos;
+    int wire_err = 0;
 
     if (m == NULL || (buf == NULL && len))
         return FERHAL_E_ARG;
@@ -616,86 +715,91 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
     r.p = buf;
     r.pos = 0;
     r.end = len;
+    r.trusted = 0;
     rc = read_head(&r, &top, 0);
     if (rc)
         return rc;
     npairs = top.val;
-    memset(valpos, 0, sizeof valpos);
 
-    /* pass 1: well-formedness, duplicate keys, where the known keys are */
+    /* pass 1: well-formedness, duplicate keys, where the known keys are. Keys below NKNOWN are
+     * checked against valpos; the (at most FERHAL_MAX_UNKNOWN_KEYS) keys from NKNOWN up against
+     * the offsets in bigpos, so the pass is linear in the input. */
     first = r.pos;
     for (i = 0; i < npairs; i++) {
-        keyval kv, kv2;
         size_t kpos = r.pos;
         rc = read_head(&r, &it, 1);
+        if (rc == FERHAL_OK && (it.major == 4u || it.major == 5u))
+            rc = skip_contents(&r, &it, 1, 1);
         if (rc)
             return rc;
-        if (it.major == 4u || it.major == 5u) {
-            rc = skip_contents(&r, &it, 1);
-            if (rc)
-                return rc;
-            kv.cls = K_OTHER;
-        } else {
-            key_of(&r, &it, &kv);
-        }
         if (it.major != 0u)
             return FERHAL_E_WRONG_TYPE; /* keys are unsigned integers; as in the Python codec, a
                                            bool, float or text key is refused where it stands */
-        if (it.major == 0u && it.val < NKNOWN) {
-            if (valpos[it.val])
+        if (!known_key(it.val) && ++nunknown > FERHAL_MAX_UNKNOWN_KEYS)
+            return FERHAL_E_TOO_MANY_UNKNOWN;
+        if (it.val < NKNOWN) {
+            if (seen & ((uint32_t)1 << it.val))
                 return FERHAL_E_DUPLICATE_KEY;
+            seen |= (uint32_t)1 << it.val;
             valpos[it.val] = r.pos;
-        }
-        if (kv.cls != K_OTHER && i > 0 && it.val >= NKNOWN) {
-            reader r2;
-            uint64_t j;
-            item ks, vs;
-            r2.p = buf;
-            r2.pos = first;
-            r2.end = kpos;
-            for (j = 0; j < i; j++) {
-                if (read_head(&r2, &ks, 1))
-                    return FERHAL_E_MALFORMED;
-                if (ks.major == 4u || ks.major == 5u) {
-                    if (skip_contents(&r2, &ks, 1))
-                        return FERHAL_E_MALFORMED;
-                    kv2.cls = K_OTHER;
-                } else {
-                    key_of(&r2, &ks, &kv2);
-                }
-                if (key_equal(&kv, &kv2))
+        } else {
+            for (k = 0; k < nbig; k++) {
+                uint64_t other = 0;
+                STEP();
+                (void)get_uint(&r, bigpos[k], &other);
+                if (other == it.val)
                     return FERHAL_E_DUPLICATE_KEY;
-                if (read_head(&r2, &vs, 1) || skip_contents(&r2, &vs, 1))
-                    return FERHAL_E_MALFORMED;
             }
+            bigpos[nbig++] = kpos; /* nbig <= nunknown <= FERHAL_MAX_UNKNOWN_KEYS */
         }
+        key = it.val;
+        vpos = r.pos;
         rc = read_head(&r, &it, 1);
+        if (rc == FERHAL_OK && (it.major == 4u || it.major == 5u))
+            rc = skip_contents(&r, &it, 1, 1);
         if (rc)
             return rc;
-        rc = skip_contents(&r, &it, 1);
-        if (rc)
-            return rc;
+        /* messages start with key 0 (deterministic encoders sort keys): then the kind is known
+         * from the first pair and value types are checked here, the first error in wire order
+         * kept for after the checks that come before it (the Python codec's order) */
+        if (i == 0u && key == 0u && it.major == 0u && it.val >= 1u && it.val <= 3u)
+            early_kind = (unsigned)it.val;
+        else if (early_kind && !wire_err && key < NKNOWN) {
+            const field *f = field_for((unsigned)key, early_kind);
+            if (f)
+                wire_err = check_wire(&r, vpos, f->wt);
+        }
     }
     if (r.pos != r.end)
         return FERHAL_E_TRAILING;
 
     /* kind and required keys */
-    if (!valpos[0])
+    if (!(seen & 1u))
         return FERHAL_E_MISSING_KEY;
     if (get_uint(&r, valpos[0], &kind))
         return FERHAL_E_WRONG_TYPE;
     if (kind < 1u || kind > 3u)
         return FERHAL_E_OUT_OF_RANGE;
-    for (k = 0; k < NFIELDS; k++)
-        if (FIELDS[k].required && (FIELDS[k].kind == 0u || FIELDS[k].kind == kind) && !valpos[FIELDS[k].key])
-            return FERHAL_E_MISSING_KEY;
+#ifdef FERHAL_NO_FRAMES
+    if (kind == FERHAL_KIND_FRAME)
+        return FERHAL_E_UNSUPPORTED;
+#endif
+    if ((seen & REQUIRED[kind]) != REQUIRED[kind])
+        return FERHAL_E_MISSING_KEY;
 
-    /* pass 2, in wire order: key types and the CBOR types of known keys */
+    /* pass 2, in wire order: key types and the CBOR types of known keys (done in pass 1 already
+     * when the message starts with its kind) */
+    if (early_kind) {
+        if (wire_err)
+            return wire_err;
+        npairs = 0;
+    }
     r.pos = first;
+    r.trusted = 1;
     for (i = 0; i < npairs; i++) {
         rc = read_head(&r, &it, 1);
         if (rc == FERHAL_OK)
-            rc = skip_contents(&r, &it, 1);
+            rc = skip_contents(&r, &it, 1, 0);
         if (rc)
             return rc;
         if (it.major != 0u)
@@ -710,19 +814,20 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
         }
         rc = read_head(&r, &it, 1);
         if (rc == FERHAL_OK)
-            rc = skip_contents(&r, &it, 1);
+            rc = skip_contents(&r, &it, 1, 0);
         if (rc)
             return rc;
     }
 
     /* fill the message (types are known to be right now) */
-    memset(m, 0, sizeof *m);
+    clear_message(m);
     m->kind = (uint8_t)kind;
     {
         uint64_t v = 0;
         reader c;
         c.p = buf;
         c.end = len;
+        c.trusted = 1;
         c.pos = valpos[3];
         (void)read_head(&c, &it, 1);
         m->source = (const char *)(buf + it.payload);
@@ -742,7 +847,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
             if (v > 7u)
                 return FERHAL_E_OUT_OF_RANGE;
             e->category = (uint8_t)v;
-            if (valpos[11]) {
+            if (seen & ((uint32_t)1 << 11)) {
                 c.pos = valpos[11];
                 (void)read_head(&c, &it, 1);
                 if ((rc = half_of_item(&it, &h, 0)) != 0)
@@ -750,7 +855,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 e->confidence = ferhal_half_to_float(h);
                 e->present |= FERHAL_HAS_CONFIDENCE;
             }
-            if (valpos[12]) {
+            if (seen & ((uint32_t)1 << 12)) {
                 c.pos = valpos[12];
                 (void)read_head(&c, &it, 1);
                 for (k = 0; k < 8u; k++) {
@@ -759,7 +864,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 }
                 e->present |= FERHAL_HAS_VOTES;
             }
-            if (valpos[13]) {
+            if (seen & ((uint32_t)1 << 13)) {
                 c.pos = valpos[13];
                 (void)read_head(&c, &it, 1);
                 for (k = 0; k < 8u; k++) {
@@ -770,7 +875,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 }
                 e->present |= FERHAL_HAS_SCORES;
             }
-            if (valpos[14]) {
+            if (seen & ((uint32_t)1 << 14)) {
                 c.pos = valpos[14];
                 (void)read_head(&c, &it, 1);
                 if ((rc = half_of_item(&it, &h, 1)) != 0)
@@ -778,7 +883,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 e->valence = ferhal_half_to_float(h);
                 e->present |= FERHAL_HAS_VALENCE;
             }
-            if (valpos[15]) {
+            if (seen & ((uint32_t)1 << 15)) {
                 c.pos = valpos[15];
                 (void)read_head(&c, &it, 1);
                 if ((rc = half_of_item(&it, &h, 0)) != 0)
@@ -786,7 +891,7 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 e->arousal = ferhal_half_to_float(h);
                 e->present |= FERHAL_HAS_AROUSAL;
             }
-            if (valpos[16]) {
+            if (seen & ((uint32_t)1 << 16)) {
                 c.pos = valpos[16];
                 (void)read_head(&c, &it, 1);
                 for (k = 0; k < 4u; k++) {
@@ -795,17 +900,18 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
                 }
                 e->present |= FERHAL_HAS_FACE;
             }
-            if (valpos[17]) {
+            if (seen & ((uint32_t)1 << 17)) {
                 (void)get_uint(&r, valpos[17], &e->frame);
                 e->present |= FERHAL_HAS_FRAME;
             }
-            if (valpos[18]) {
+            if (seen & ((uint32_t)1 << 18)) {
                 (void)get_uint(&r, valpos[18], &v);
                 if (v > 7u)
                     return FERHAL_E_OUT_OF_RANGE;
                 e->raw = (uint8_t)v;
                 e->present |= FERHAL_HAS_RAW;
             }
+#ifndef FERHAL_NO_FRAMES
         } else if (kind == FERHAL_KIND_FRAME) {
             ferhal_frame *f = &m->u.frame;
             uint64_t w = 0, hgt = 0, enc = 0;
@@ -825,13 +931,17 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
             (void)read_head(&c, &it, 1);
             f->data = buf + it.payload;
             f->data_len = (size_t)it.val;
+#endif
         } else {
             ferhal_status *s = &m->u.status;
+            s->has_detail = 0;
+            s->detail = NULL;
+            s->detail_len = 0;
             (void)get_uint(&r, valpos[30], &v);
             if (v > 2u)
                 return FERHAL_E_OUT_OF_RANGE;
             s->state = (uint8_t)v;
-            if (valpos[31]) {
+            if (seen & ((uint32_t)1 << 31)) {
                 c.pos = valpos[31];
                 (void)read_head(&c, &it, 1);
                 s->has_detail = 1;
@@ -840,7 +950,8 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
             }
         }
     }
-    return check_message(m);
+    /* an expression's fields were all range-checked as they were filled in */
+    return kind == FERHAL_KIND_EXPRESSION ? FERHAL_OK : check_message(m);
 }
 
 /* ====================================================================== encoding */
@@ -848,13 +959,26 @@ int ferhal_decode(const uint8_t *buf, size_t len, ferhal_message *m)
 typedef struct {
     uint8_t *out;
     size_t cap;
-    size_t pos;
+    size_t pos; /* SIZE_MAX once the size no longer fits in a size_t */
 } writer;
 
 static void put(writer *w, const void *src, size_t n)
 {
-    if (w->out && w->pos <= w->cap && n <= w->cap - w->pos && n)
-        memcpy(w->out + w->pos, src, n);
+    if (n > SIZE_MAX - w->pos) { /* a frame's data_len near SIZE_MAX: saturate, never wrap */
+        w->pos = SIZE_MAX;
+        return;
+    }
+    if (w->out && w->pos <= w->cap && n <= w->cap - w->pos && n) {
+        if (n <= 9u) { /* heads and halves: a call to memcpy costs more than the copy */
+            const uint8_t *b = (const uint8_t *)src;
+            uint8_t *o = w->out + w->pos;
+            size_t i;
+            for (i = 0; i < n; i++)
+                o[i] = b[i];
+        } else {
+            memcpy(w->out + w->pos, src, n);
+        }
+    }
     w->pos += n;
 }
 
@@ -971,6 +1095,7 @@ int ferhal_encode(const ferhal_message *m, uint8_t *out, size_t cap, size_t *out
             put_kv_uint(&w, 17, e->frame);
         if (e->present & FERHAL_HAS_RAW)
             put_kv_uint(&w, 18, e->raw);
+#ifndef FERHAL_NO_FRAMES
     } else if (m->kind == FERHAL_KIND_FRAME) {
         const ferhal_frame *f = &m->u.frame;
         put_kv_uint(&w, 20, f->width);
@@ -979,6 +1104,7 @@ int ferhal_encode(const ferhal_message *m, uint8_t *out, size_t cap, size_t *out
         put_head(&w, 0, 23);
         put_head(&w, 2, f->data_len);
         put(&w, f->data, f->data_len);
+#endif
     } else {
         const ferhal_status *s = &m->u.status;
         put_kv_uint(&w, 30, s->state);
@@ -990,6 +1116,8 @@ int ferhal_encode(const ferhal_message *m, uint8_t *out, size_t cap, size_t *out
     }
     if (out_len)
         *out_len = w.pos;
+    if (w.pos == SIZE_MAX)
+        return FERHAL_E_BUFFER; /* no buffer can hold it */
     if (out == NULL || w.pos > cap)
         return out == NULL ? FERHAL_OK : FERHAL_E_BUFFER;
     return FERHAL_OK;
@@ -1008,7 +1136,8 @@ const char *ferhal_strerror(int code)
     static const char *const names[] = {
         "ok", "not-a-map", "truncated", "trailing-bytes", "indefinite-length", "tag", "missing-key",
         "out-of-range", "wrong-type", "bad-utf8", "duplicate-key", "too-deep", "bad-raw-size", "malformed",
-        "buffer-too-small", "bad-argument", "cobs", "crc", "short", "size",
+        "buffer-too-small", "bad-argument", "cobs", "crc", "short", "size", "too-many-unknown-keys",
+        "unsupported-kind",
     };
     if (code > 0 || -code >= (int)(sizeof names / sizeof names[0]))
         return "unknown";
@@ -1038,15 +1167,16 @@ uint16_t ferhal_crc16(const uint8_t *data, size_t len, uint16_t crc)
  * out + FERHAL_FRAME_BOUND(len) - len <= msg (the writer never overtakes the reader). */
 static int cobs_frame(const uint8_t *msg, size_t len, uint8_t *out, size_t cap, size_t *out_len)
 {
-    uint16_t crc = ferhal_crc16(msg, len, 0xFFFFu);
+    uint16_t crc;
     uint8_t tail[2];
     size_t i, w, code_pos, need = FERHAL_FRAME_BOUND(len);
     uint8_t code = 1;
-    if (cap < need) {
+    if (len > FERHAL_FRAME_MAX_MSG || cap < need) {
         if (out_len)
             *out_len = need;
         return FERHAL_E_BUFFER;
     }
+    crc = ferhal_crc16(msg, len, 0xFFFFu);
     tail[0] = (uint8_t)(crc >> 8);
     tail[1] = (uint8_t)crc;
     code_pos = 0;
@@ -1090,7 +1220,7 @@ int ferhal_encode_framed(const ferhal_message *m, uint8_t *out, size_t cap, size
     if (rc)
         return rc;
     need = FERHAL_FRAME_BOUND(n);
-    if (cap < need) {
+    if (n > FERHAL_FRAME_MAX_MSG || cap < need) {
         if (out_len)
             *out_len = need;
         return FERHAL_E_BUFFER;
