@@ -1,7 +1,7 @@
 """Benchmark: device -> bus traffic of ferhal-link while its device stops reading.
 
 The device (the master side of a pty) never reads and sends a status every 50 ms; a publisher
-sends 4 KiB messages towards it at 100/s, so the pty fills and every write blocks for its 2 s
+sends 3.6 KB messages towards it at 100/s, so the pty fills and every write blocks for its 2 s
 timeout. Measured: how many of the device's statuses reach the bus during the run (plus 1 s), and the
 silences between arrivals (from the start to the end of the run). ``writer`` is
 ferhal-link's design (a writer thread behind a bounded drop-oldest queue); its peer ``inline`` is
@@ -55,7 +55,7 @@ def run(mode: str, url: str, seconds: float) -> dict[str, float]:
         pump.start()
         while bridge.device is None:
             time.sleep(0.01)
-        big = FrameMessage(width=64, height=64, encoding=Encoding.MONO8, data=bytes(4096), source="cam")
+        big = FrameMessage(width=60, height=60, encoding=Encoding.MONO8, data=bytes(3600), source="cam")
         sent = 0
         end = time.monotonic() + seconds
         start = next_tick = next_pub = time.monotonic()

@@ -26,6 +26,8 @@ from ferhal.clihelp import finish
 from ferhal.protocol import Encoding, FrameMessage, State, next_seq, now_us
 from ferhal.protocol.messages import check_source
 
+from .images import DEFAULT_MAX_PIXELS, max_pixels_arg, set_opencv_budget
+
 log = logging.getLogger("ferhal.cam")
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp"}
@@ -53,7 +55,11 @@ def _images(paths: list[Path], loop: bool, repeat: int = 1) -> Iterator[np.ndarr
     while True:
         shown = 0
         for p in paths:
-            img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+            try:
+                img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+            except cv2.error:  # over OpenCV's pixel limit (--max-pixels), or a decoder's own refusal
+                log.warning("skipping %s: OpenCV refused it (more pixels than --max-pixels?)", p)
+                continue
             if img is None:
                 log.warning("skipping %s: not a readable image", p)
                 continue
@@ -226,6 +232,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "seconds, so the smoothing filter settles on each); 0 = one frame each (default 0)")
     p.add_argument("--count", type=int, default=0, help="stop after this many frames (default 0 = no limit)")
     p.add_argument("--node", default=None, help="node name for ferhal/status/<node> (default cam-<camera>)")
+    p.add_argument(
+        "--max-pixels",
+        type=max_pixels_arg,
+        default=DEFAULT_MAX_PIXELS,
+        help="OpenCV refuses to decode images of more pixels (width x height) (default %(default)s)",
+    )
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
     add_wait_argument(p)
     return finish(p)
@@ -234,6 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ferhal-cam``."""
     args = build_parser().parse_args(argv)
+    set_opencv_budget(args.max_pixels)  # before cv2 is imported: OpenCV reads it once
     setup_logging(args)
     topic = args.topic or f"ferhal/frames/{args.camera}"
     stop = threading.Event()

@@ -31,6 +31,7 @@ from ferhal.protocol import Expression, ExpressionMessage, State, next_seq, now_
 from ferhal.protocol.messages import check_source
 
 from .detect import DETECTORS
+from .images import DEFAULT_MAX_PIXELS, max_pixels_arg, set_opencv_budget
 from .metadata import ModelInfo, never_outputs
 from .recognizer import Recognizer
 from .smoothing import ModeFilter
@@ -196,6 +197,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="detect on a copy shrunk by a whole factor to at least this width; 0 = full (default 320)",
     )
     p.add_argument(
+        "--max-pixels",
+        type=max_pixels_arg,
+        default=DEFAULT_MAX_PIXELS,
+        help="refuse frames of more pixels (width x height) before decoding (default %(default)s)",
+    )
+    p.add_argument(
         "--no-align",
         dest="align",
         action="store_false",
@@ -212,11 +219,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ferhal-fer``."""
+    args = build_parser().parse_args(argv)
+    set_opencv_budget(args.max_pixels)  # before cv2 is imported: OpenCV reads it once
     import cv2
 
     from .detect import DetectorConfig
 
-    args = build_parser().parse_args(argv)
     setup_logging(args)
     source = args.source or args.output.rstrip("/").rsplit("/", 1)[-1]
     stop = threading.Event()
@@ -231,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         cv2.setNumThreads(args.threads)
         detector = DetectorConfig(kind=args.detector, detect_width=args.detect_width)
         recognizer = Recognizer.load(args.model, threads=args.threads, detector=detector, align=args.align)
+        recognizer.max_pixels = args.max_pixels
         node = FerNode(
             recognizer,
             source=source,
@@ -238,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
             smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)),
             no_face_warning=args.no_face_warning,
         )
-        bus = connect_bus(args.broker, args.node, wait=args.wait, stop=stop, log=log)
+        bus = connect_bus(args.broker, args.node, wait=args.wait, stop=stop, log=log, max_pixels=args.max_pixels)
     except BusError as exc:
         print(f"ferhal-fer: cannot start: {broker_error(exc)}", file=sys.stderr)
         return 1

@@ -49,7 +49,7 @@ SCRIPT = {
     "driver": "ferhal-drive",
 }
 #: start order: what others depend on comes first
-ORDER = ("broker", "mock", "forward", "manager", "camera", "fer", "driver")
+ORDER = ("broker", "mock", "forward", "yarp-forward", "manager", "camera", "fer", "driver")
 #: stop order, in stages: what uses a service stops before the service
 STOP_STAGES = (("driver", "fer", "camera"), ("mock",), ("broker",))
 #: exit status of a usage or configuration error: never restarted (DECISIONS, "Processes, exits, waiting")
@@ -88,12 +88,12 @@ def child_args(comp: Component, broker: str, node: str, quiet: bool,
         args = [f"--broker={broker}", f"--camera={o['name']}",
                 f"--topic={o['topic'] or 'ferhal/frames/' + o['name']}", f"--fps={o['fps']:g}",
                 f"--size={size}", f"--encoding={o['format']}", f"--quality={o['quality']}",
-                f"--node={_child_node(node, comp)}"]
+                f"--node={_child_node(node, comp)}", f"--max-pixels={o['max_pixels']}"]
         return args + (["--loop"] if o["loop"] else []) + q + ["--", o["source"]]
     if comp.kind == "fer":
         return [f"--broker={broker}", f"--model={o['model']}", f"--input={o['input']}", f"--output={o['output']}",
                 f"--threads={o['threads']}", f"--detector={o['detector']}", f"--track={o['track']}",
-                f"--node={_child_node(node, comp)}"] + q
+                f"--node={_child_node(node, comp)}", f"--max-pixels={o['max_pixels']}"] + q
     if comp.kind == "driver":
         plugin = driver_plugin(comp)
         args = [f"--broker={broker}", f"--node={_child_node(node, comp)}"]
@@ -265,6 +265,11 @@ class NodeRunner:
                 if kind in ENTRY:
                     args = [str(_redacted(a)) if a.startswith("--broker=") else a for a in self._args(comp)]
                     lines.append(f"{comp.label}: {shell_join([SCRIPT[kind], *args])}")
+                elif kind == "yarp-forward":
+                    way = f"{comp['topic']} -> YARP {comp['port']}" if comp["direction"] == "to-yarp" else \
+                        f"YARP {comp['port']} -> {comp['topic']}"
+                    lines.append(escape(f"{comp.label}: {way}"
+                                        + (f" (name server {comp['yarp_server']})" if comp["yarp_server"] else "")))
                 elif kind == "forward":
                     to = _redacted(comp["broker"]) if comp["broker"] else ""
                     lines.append(escape(f"{comp.label}: {comp['from']} -> {', '.join(comp['to'])}"
@@ -335,6 +340,7 @@ class NodeRunner:
         self.bus = ferhal.connect(self.topology.broker, node=self.node.name, timeout=self.ready_timeout)
         self.bus.set_status(State.ONLINE, "starting")
         self._start_forwards()
+        self._start_yarp_forwards()
         self._start_managers()
         for kind in ("camera", "fer", "driver"):
             for comp in self.node.of_kind(kind):
@@ -345,17 +351,29 @@ class NodeRunner:
 
     def _start_forwards(self) -> None:
         import ferhal
+        from ferhal.fer.images import set_opencv_budget
 
+        forwards = self.node.of_kind("forward")
+        if forwards:  # OpenCV reads its limit once, at import: the largest budget of this process's forwards
+            set_opencv_budget(max(c["max_pixels"] for c in forwards))
         from .forward import Forward
 
-        for comp in self.node.of_kind("forward"):
+        for comp in forwards:
             out_bus = None
             if comp["broker"] and comp["broker"] != self.topology.broker:
                 out_bus = ferhal.connect(comp["broker"], timeout=self.ready_timeout)
                 self._extra_buses.append(out_bus)
             fwd = Forward(self.bus, comp["from"], comp["to"], out_bus=out_bus, resize=comp["resize"],
                           encoding=comp["encoding"], quality=comp["quality"], max_rate=comp["max_rate"],
-                          label=comp.label)
+                          label=comp.label, max_pixels=comp["max_pixels"])
+            self.services.append(fwd.start())
+
+    def _start_yarp_forwards(self) -> None:
+        from .yarp_forward import YarpForward
+
+        for comp in self.node.of_kind("yarp-forward"):
+            fwd = YarpForward(self.bus, direction=comp["direction"], topic=comp["topic"], port=comp["port"],
+                              yarp_server=comp["yarp_server"], source=comp["source"], label=comp.label)
             self.services.append(fwd.start())
 
     def _start_managers(self) -> None:

@@ -155,8 +155,8 @@ def test_a_device_that_stops_reading_does_not_freeze_its_messages_to_the_bus(bro
         bus = closing(ferhal.connect(broker.url))
         bus.subscribe("ferhal/status/+", seen)
         wait_for(lambda: any(m.state is State.ONLINE for m in seen.on("ferhal/status/stuck-link")), 20, "online")
-        big = FrameMessage(width=64, height=64, encoding=Encoding.MONO8, data=bytes(4096), source="cam", seq=0)
-        for i in range(400):  # about 1.6 MB towards a device that takes nothing
+        big = FrameMessage(width=60, height=60, encoding=Encoding.MONO8, data=bytes(3600), source="cam", seq=0)
+        for i in range(400):  # about 1.4 MB (each under the 4 KiB topic limit) towards a device that takes nothing
             bus.publish("ferhal/expressions/stuck", big.replace(seq=i))
         assert bus.flush(10)
         for i in range(3):
