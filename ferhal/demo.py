@@ -40,7 +40,7 @@ NODES = ("pc-a", "s-1", "pc-icub", "pc-pepper", "pc-webcam")
 ROBOTS = ("icub", "pepper")
 PHOTOS = ("astronaut.png", "grace_hopper.jpg")
 #: what a run writes into OUT (and removes at its start, so runs never mix); logs go to OUT/logs/
-OUT_FILES = ("summary.json", "icub-*.png", "pepper-*.png", "pepper.png", ".*.tmp")
+OUT_FILES = ("summary.json", "icub-*.png", "pepper-*.png", "pepper.png", ".*.tmp", "session.mcap")
 #: seconds the camera has to deliver its first frame before the demo says it failed
 FIRST_FRAME_TIMEOUT = 45.0
 
@@ -306,7 +306,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-size", default="640x480", metavar="WxH",
                    help="the camera's frame size (default 640x480, Pepper's; the model gets 320x240)")
     p.add_argument("--hold", type=float, default=3.0, help="seconds each bundled photo is shown (default 3)")
+    p.add_argument("--view", action="store_true",
+                   help="also serve the live web page (ferhal view) on 127.0.0.1 (default off)")
+    p.add_argument("--view-port", type=int, default=8420, metavar="PORT",
+                   help="the live page's port with --view (default 8420; 0 = any free)")
     p.add_argument("--no-table", action="store_true", help="print a line per second instead of a live table")
+    p.add_argument("--record", action="store_true",
+                   help="also record the whole bus to OUT/session.mcap (needs the record extra; default off)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging (default off)")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the summary (default off)")
     return finish(p)
@@ -322,6 +328,9 @@ def main(argv: list[str]) -> int:
         return 2
     if not 0 <= args.port <= 65535:
         print(f"ferhal demo: --port {args.port}: must be 0..65535 (0: any free port)", file=sys.stderr)
+        return 2
+    if not 0 <= args.view_port <= 65535:
+        print(f"ferhal demo: --view-port {args.view_port}: must be 0..65535 (0 = any free)", file=sys.stderr)
         return 2
     try:
         cam_w, cam_h = (int(x) for x in args.camera_size.lower().split("x"))
@@ -350,6 +359,9 @@ def main(argv: list[str]) -> int:
         except DemoFailed as exc:
             print(f"ferhal demo: {exc}", file=sys.stderr)
             return exc.code
+        except _ViewConfigError as exc:  # --view without the extra `view`, or its port taken
+            print(f"ferhal demo: {exc}", file=sys.stderr)
+            return 2
         except FerhalError as exc:
             print(f"ferhal demo: {exc}", file=sys.stderr)
             return 1
@@ -425,6 +437,10 @@ class BrokerThread:
         if self._handler is not None:
             logging.getLogger("ferhal.broker").removeHandler(self._handler)
             self._handler.close()
+
+
+class _ViewConfigError(ConfigError):
+    """``ferhal view`` refused its configuration (exit 2 of the view: the demo exits 2 too)."""
 
 
 class NodeProcess:
@@ -525,9 +541,11 @@ def _run(args: argparse.Namespace, out: Path, logs: Path, work: Path, stop: thre
 
     broker = BrokerThread(args.port, logs / "broker.log")
     broker_port = broker.start()
+    recording = _start_recording(args, broker_port, out, broker)
     icub_mock = pepper_mock = None
     nodes: list[NodeProcess] = []
     bus = None
+    view = None
     started = time.monotonic()
     try:
         icub_mock = IcubFaceMock(link=tty, on_change=on_icub_change).start()
@@ -544,6 +562,9 @@ def _run(args: argparse.Namespace, out: Path, logs: Path, work: Path, stop: thre
         by_name = {n.node: n for n in nodes}
         bus = ferhal.connect(topo.broker, node="demo")
         monitor = Monitor(bus, icub_mock, pepper_mock, out)
+        if args.view:
+            view = _start_view(topo.broker, args.view_port, logs)
+            print(f"live view: {view.url}", flush=True)
         for n in nodes:
             n.start()
         say(f"broker {topo.broker} (watch it: ferhal-echo 'ferhal/#' --broker {topo.broker}); "
@@ -578,6 +599,8 @@ def _run(args: argparse.Namespace, out: Path, logs: Path, work: Path, stop: thre
         monitor.poll()
         elapsed = time.monotonic() - started
     finally:
+        if view is not None:
+            view.stop()
         if bus is not None:
             bus.close()
         for n in reversed(nodes):
@@ -591,6 +614,8 @@ def _run(args: argparse.Namespace, out: Path, logs: Path, work: Path, stop: thre
             pepper_mock.stop()
         if icub_mock is not None:
             icub_mock.close()
+        if recording is not None:
+            say(recording.stop())
         broker.stop()
     summary = monitor.summary(elapsed)
     failed = None if stop.is_set() else _verdict(monitor, by_name, logs)
@@ -601,6 +626,64 @@ def _run(args: argparse.Namespace, out: Path, logs: Path, work: Path, stop: thre
         print(f"ferhal demo: {failed}", file=sys.stderr)
         return 1
     return 0
+
+
+def _start_recording(args: argparse.Namespace, port: int, out: Path, broker: Any) -> Any:
+    """``--record``: a recorder on the demo's broker writing OUT/session.mcap, or None."""
+    if not args.record:
+        return None
+    try:
+        from ferhal.record.recorder import BackgroundRecording, RecordError
+    except ImportError as exc:
+        broker.stop()
+        raise DemoFailed(f"--record needs the record extra ({exc.name} is missing): pip install 'ferhal[record]'",
+                         2) from None
+    try:
+        return BackgroundRecording(f"mqtt://127.0.0.1:{port}", out / "session.mcap").start()
+    except RecordError as exc:
+        broker.stop()
+        raise DemoFailed(f"--record: {exc}") from None
+
+
+class _ViewProcess:
+    """``ferhal view`` as the demo's child process (its own interpreter: it never competes with the mocks' threads)."""
+
+    def __init__(self, broker: str, port: int, logdir: Path) -> None:
+        from ferhal.topology.runner import _die_with_parent
+
+        self.proc = subprocess.Popen(
+            [sys.executable, "-P", "-m", "ferhal.cli", "view", "--broker", broker, "--port", str(port)],
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+        self.log = logdir / "view.log"
+        assert self.proc.stdout is not None
+        first = self.proc.stdout.readline()  # "ferhal view: serving URL ...", or why it cannot
+        if "serving http://" not in first:
+            self.proc.wait(timeout=10)
+            code = self.proc.returncode
+            raise _ViewConfigError(first.strip() or "ferhal view exited") if code == 2 else FerhalError(first.strip())
+        self.url = first[first.index("http://"):].split()[0]
+        threading.Thread(target=self._drain, name="view-log", daemon=True).start()
+
+    def _drain(self) -> None:
+        assert self.proc.stdout is not None
+        with os.fdopen(open_log(self.log.parent, self.log.name), "a", encoding="utf-8") as fh:
+            for line in self.proc.stdout:
+                fh.write(line)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+
+
+def _start_view(broker: str, port: int, logdir: Path) -> Any:
+    """``ferhal view`` on loopback for ``--view``, on the demo's broker."""
+    return _ViewProcess(broker, port, logdir)
 
 
 def _label(e: Expression | None) -> str:
