@@ -234,6 +234,9 @@ class Bus:
         self._match_cache: dict[str, list[Subscription]] = {}
         self._cache_bytes = 0
         self._refusals = 0
+        #: called as fn(topic, size, reason) for each payload a subscription matched but the bus dropped
+        #: (over its topic's size limit, or undecodable), so a tool can say what it did not get
+        self.drop_listeners: list[Callable[[str, int, str], None]] = []
         #: SUBSCRIBE packet id -> its filters, and each filter's QoS as the broker granted it
         self._sub_filters: OrderedDict[int, list[str]] = OrderedDict()
         self._granted: dict[str, int] = {}
@@ -705,6 +708,7 @@ class Bus:
             if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
                 log.warning("dropped %d bytes on %r: over the topic's limit of %d bytes [%d refused so far]",
                             len(payload), topic, limit, n)
+            self._tell_drop(topic, len(payload), f"oversize payload ({len(payload)} bytes > {limit})")
             return
         decoded: Any = None
         if any(not s.raw for s in subs):
@@ -735,6 +739,14 @@ class Bus:
             n = self._counts["undecodable"]
         if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
             log.warning("undecodable payload (%d bytes) on %s: %s [%d so far]", size, topic, reason, n)
+        self._tell_drop(topic, size, f"undecodable: {reason}")
+
+    def _tell_drop(self, topic: str, size: int, reason: str) -> None:
+        for fn in list(self.drop_listeners):
+            try:
+                fn(topic, size, reason)
+            except Exception as exc:  # a listener's bug must not stop the network thread
+                log.debug("drop listener failed: %s", exc)
 
     def _call(self, sub: Subscription, topic: str, message: Any, retain: bool = False) -> None:
         try:
@@ -810,13 +822,28 @@ class Bus:
         return f"<Bus {self.url} node={self.node!r} {state}>"
 
 
+#: TCP keep-alive and TCP_USER_TIMEOUT on the broker socket (DECISIONS: a dead connection is noticed in seconds):
+#: probes after 5 s idle, every 2 s, 3 of them; data unacknowledged for 10 s ends the connection
+KEEPALIVE_OPTIONS = (("TCP_KEEPIDLE", 5), ("TCP_KEEPINTVL", 2), ("TCP_KEEPCNT", 3), ("TCP_USER_TIMEOUT", 10_000))
+
+
 def _no_delay(client: mqtt.Client, userdata: Any, sock: Any) -> None:
-    """Turn Nagle off on a new broker socket: paho leaves it on, and a small publish then waits for the
-    peer's delayed ACK (tens of ms on Linux) whenever an earlier one is still unacknowledged."""
+    """Tune a new broker socket: Nagle off (paho leaves it on, and a small publish then waits for the peer's
+    delayed ACK whenever an earlier one is still unacknowledged); keep-alive probes and a user timeout, so a
+    cable pulled on either side is noticed in about 10 s instead of paho's 1.5 x keep-alive or TCP's 15 min."""
     try:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
     except (OSError, AttributeError):  # not a TCP socket (a proxy or test double): nothing to tune
-        pass
+        return
+    for name, value in KEEPALIVE_OPTIONS:
+        opt = getattr(socket, name, None)
+        if opt is None:  # not Linux: keep what the platform has
+            continue
+        try:
+            sock.setsockopt(socket.IPPROTO_TCP, opt, value)
+        except OSError:
+            pass
 
 
 def connect(

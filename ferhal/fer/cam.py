@@ -23,7 +23,7 @@ from ferhal.bus import BusError
 from ferhal.bus.cli import add_common_arguments, add_wait_argument, broker_error, connect_bus, setup_logging
 from ferhal.bus.topics import check_topic
 from ferhal.clihelp import finish
-from ferhal.protocol import Encoding, FrameMessage, State, next_seq, now_us
+from ferhal.protocol import Encoding, FrameMessage, ProtocolError, State, next_seq, now_us
 from ferhal.protocol.messages import check_source
 
 from .images import DEFAULT_MAX_PIXELS, max_pixels_arg, set_opencv_budget
@@ -268,7 +268,10 @@ def main(argv: list[str] | None = None) -> int:
     except BusError as exc:
         print(f"ferhal-cam: cannot start: {broker_error(exc)}", file=sys.stderr)
         return 1
-    except (FerhalError, OSError, ImportError) as exc:
+    except (ConfigError, ProtocolError) as exc:  # a bad option, topic or source: exit 2, never worth restarting
+        print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
+        return 2
+    except (FerhalError, OSError, ImportError) as exc:  # a runtime failure
         print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
         return 1
     if bus is None:

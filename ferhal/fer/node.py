@@ -15,7 +15,7 @@ import time
 from collections import Counter, deque
 from typing import Any
 
-from ferhal import FerhalError
+from ferhal import ConfigError, FerhalError
 from ferhal.bus import BusError
 from ferhal.bus.cli import (
     add_common_arguments,
@@ -236,6 +236,8 @@ def main(argv: list[str] | None = None) -> int:
         check_source(source)
         if not 0 < args.status_interval < float("inf"):
             raise FerhalError(f"--status-interval {args.status_interval}: must be a finite number of seconds > 0")
+        if args.threads < 1:
+            raise ConfigError(f"--threads {args.threads}: must be >= 1")
         cv2.setNumThreads(args.threads)
         detector = DetectorConfig(kind=args.detector, detect_width=args.detect_width)
         recognizer = Recognizer.load(args.model, threads=args.threads, detector=detector, align=args.align)
@@ -251,9 +253,12 @@ def main(argv: list[str] | None = None) -> int:
     except BusError as exc:
         print(f"ferhal-fer: cannot start: {broker_error(exc)}", file=sys.stderr)
         return 1
-    except (FerhalError, OSError, ImportError) as exc:
+    except (OSError, ImportError) as exc:  # a file it cannot read: a runtime failure
         print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
         return 1
+    except FerhalError as exc:  # a bad option, topic, source or model: exit 2, never worth restarting
+        print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
+        return 2
     if bus is None:
         return 0  # stopped while waiting for the broker
     try:
