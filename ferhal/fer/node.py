@@ -22,7 +22,6 @@ from ferhal.bus.cli import (
     add_wait_argument,
     broker_error,
     connect_bus,
-    positive_int,
     setup_logging,
 )
 from ferhal.bus.topics import check_pattern, check_topic
@@ -172,7 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--source", default=None, help="source name in messages (default: last part of --output)")
     p.add_argument("--node", default="fer", help="node name for ferhal/status/<node> (default %(default)s)")
-    p.add_argument("--threads", type=positive_int, default=1, help="onnxruntime and OpenCV threads (default 1)")
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime and OpenCV threads (default 1)")
     p.add_argument("--window", type=int, default=6, help="smoothing window N (default 6)")
     p.add_argument("--min-count", type=int, default=3, help="smoothing: the mode needs this many (default 3)")
     p.add_argument("--fallback", default="neutral", help="smoothing fallback category (default neutral)")

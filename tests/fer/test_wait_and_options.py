@@ -18,7 +18,7 @@ def test_threads_0_is_a_bad_option(free_port) -> None:
                            f"mqtt://127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr  # a usage error, not "the model cannot load"
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "argument --threads: '0' must be at least 1" in lines[0], proc.stderr
+    assert len(lines) == 1 and "--threads 0: must be >= 1" in lines[0], proc.stderr
     assert "cannot load" not in proc.stderr
 
 
