@@ -455,10 +455,10 @@ class Bus:
         """Re-publish the node's status every ``heartbeat`` s, so late readers on any broker see it."""
         assert self.heartbeat is not None
         while not self._stop_beat.wait(self.heartbeat):
-            with self._lock:
+            with self._lock:  # held while publishing: close() cannot slip its goodbye in between
                 status = self._status
-            if status is not None and self._connected.is_set() and not self._closed:
-                self._publish_status(*status)
+                if status is not None and self._connected.is_set() and not self._closed:
+                    self._publish_status(*status)
 
     @property
     def status(self) -> tuple[int, str] | None:
