@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ferhal import ConfigError, FerhalError
-from ferhal.bus.cli import add_common_arguments, setup_logging
+from ferhal.bus import BusError
+from ferhal.bus.cli import add_common_arguments, add_wait_argument, broker_error, connect_bus, setup_logging
 from ferhal.bus.topics import check_topic
 from ferhal.clihelp import finish
 from ferhal.protocol import Encoding, FrameMessage, ProtocolError, State, next_seq, now_us
@@ -238,18 +239,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="OpenCV refuses to decode images of more pixels (width x height) (default %(default)s)",
     )
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
+    add_wait_argument(p)
     return finish(p)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ferhal-cam``."""
-    import ferhal
-
     args = build_parser().parse_args(argv)
     set_opencv_budget(args.max_pixels)  # before cv2 is imported: OpenCV reads it once
     setup_logging(args)
     topic = args.topic or f"ferhal/frames/{args.camera}"
     stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     try:
         if not 1 <= args.quality <= 100:
             raise ConfigError(f"--quality {args.quality}: must be 1..100")
@@ -262,15 +264,18 @@ def main(argv: list[str] | None = None) -> int:
         images = is_image_source(args.source)
         repeat = max(1, round(args.hold * args.fps)) if images else 1
         frames = open_source(args.source, loop=args.loop, repeat=repeat)
-        bus = ferhal.connect(args.broker, node=args.node or f"cam-{args.camera}")
+        bus = connect_bus(args.broker, args.node or f"cam-{args.camera}", wait=args.wait, stop=stop, log=log)
+    except BusError as exc:
+        print(f"ferhal-cam: cannot start: {broker_error(exc)}", file=sys.stderr)
+        return 1
     except (ConfigError, ProtocolError) as exc:  # a bad option, topic or source: exit 2, never worth restarting
         print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
         return 2
-    except (FerhalError, OSError, ImportError) as exc:  # no broker (yet): a runtime failure
+    except (FerhalError, OSError, ImportError) as exc:  # a runtime failure
         print(f"ferhal-cam: cannot start: {exc}", file=sys.stderr)
         return 1
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    if bus is None:
+        return 0  # stopped while waiting for the broker
     seq = sent = 0
     shape = f"{size[0]}x{size[1]} ({args.fit})" if size else "native size"
     held = f", each image held {args.hold:g} s" if images else ""

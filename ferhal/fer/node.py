@@ -17,7 +17,13 @@ from typing import Any
 
 from ferhal import ConfigError, FerhalError
 from ferhal.bus import BusError
-from ferhal.bus.cli import add_common_arguments, setup_logging
+from ferhal.bus.cli import (
+    add_common_arguments,
+    add_wait_argument,
+    broker_error,
+    connect_bus,
+    setup_logging,
+)
 from ferhal.bus.topics import check_pattern, check_topic
 from ferhal.clihelp import finish
 from ferhal.protocol import Expression, ExpressionMessage, State, next_seq, now_us
@@ -206,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-face-warning", type=int, default=30, metavar="N",
                    help="warn (once per run) when N frames in a row hold no face; 0 = never (default 30)")
     add_common_arguments(p)  # --broker, -v/-q, as every bus tool has them
+    add_wait_argument(p)
     return finish(p)
 
 
@@ -215,12 +222,13 @@ def main(argv: list[str] | None = None) -> int:
     set_opencv_budget(args.max_pixels)  # before cv2 is imported: OpenCV reads it once
     import cv2
 
-    import ferhal
-
     from .detect import DetectorConfig
 
     setup_logging(args)
     source = args.source or args.output.rstrip("/").rsplit("/", 1)[-1]
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     try:
         check_pattern(args.input)  # checked now, not at the first frame or face
         check_topic(args.output)
@@ -240,16 +248,18 @@ def main(argv: list[str] | None = None) -> int:
             smoother=ModeFilter(args.window, args.min_count, Expression.parse(args.fallback)),
             no_face_warning=args.no_face_warning,
         )
-        bus = ferhal.connect(args.broker, node=args.node, max_pixels=args.max_pixels)
-    except (BusError, OSError, ImportError) as exc:  # no broker (yet), a file it cannot read: a runtime failure
+        bus = connect_bus(args.broker, args.node, wait=args.wait, stop=stop, log=log, max_pixels=args.max_pixels)
+    except BusError as exc:
+        print(f"ferhal-fer: cannot start: {broker_error(exc)}", file=sys.stderr)
+        return 1
+    except (OSError, ImportError) as exc:  # a file it cannot read: a runtime failure
         print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
         return 1
     except FerhalError as exc:  # a bad option, topic, source or model: exit 2, never worth restarting
         print(f"ferhal-fer: cannot start: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    if bus is None:
+        return 0  # stopped while waiting for the broker
     try:
         latest = bus.latest(args.input)
         bus.set_status(State.ONLINE, f"model {model_summary(recognizer.model.info)}, waiting for {args.input}")

@@ -147,6 +147,8 @@ class RecordingPlugin(DriverPlugin):
     def open_from_args(cls, args: argparse.Namespace) -> Driver:
         if args.fail_on == Expression.NEUTRAL:
             raise ferhal.DriverError("no such device /dev/ttyFAKE")
+        if args.fail_on == Expression.DISGUST:
+            raise ferhal.ConfigError("bad option")
         return cls.open(fail_on=args.fail_on)
 
 
@@ -169,7 +171,7 @@ def test_drive_main_runs_until_sigint(broker, closing, monkeypatch, wait_for) ->
 
     t = threading.Thread(target=feed, daemon=True)
     t.start()
-    rc = drive.main(["recording", "--broker", broker.url, "--fail-on", "fear", "-q"])
+    rc = drive.main(["--heartbeat", "3", "--wait", "recording", "--broker", broker.url, "--fail-on", "fear", "-q"])
     t.join(timeout=10)
     assert rc == 0
     driver = RecordingPlugin.opened[0]
@@ -183,14 +185,18 @@ def test_drive_main_cannot_start(broker, monkeypatch, dead_port, capsys) -> None
 
     # each main() gets its own node name (its MQTT client id): a broker takes over a session whose id is reused
     # (MQTT 3.1.1 §3.1.4), so a lingering connection of an earlier call could cut a later one off
-    assert drive.main(["no-such-driver", "--broker", broker.url, "--node", "cannot-start-1"]) == 1
+    assert drive.main(["no-such-driver", "--broker", broker.url, "--node", "cannot-start-1"]) == 2  # usage: exit 2
     assert "unknown driver 'no-such-driver'" in capsys.readouterr().err
     monkeypatch.setattr(drive, "load_plugin", lambda name: RecordingPlugin)
     assert drive.main(["recording", "--broker", f"mqtt://127.0.0.1:{dead_port()}", "--node", "cannot-start-2"]) == 1
-    assert capsys.readouterr().err.startswith("ferhal-drive: cannot reach broker")
+    err = capsys.readouterr().err
+    assert err.startswith("ferhal-drive: cannot reach broker") and "`ferhal-broker`" in err
     assert drive.main(["recording", "--broker", broker.url, "--fail-on", "neutral", "--node", "cannot-start-3"]) == 1
     assert "cannot open driver 'recording': no such device /dev/ttyFAKE" in capsys.readouterr().err
-    assert drive.main(["recording", "--broker", broker.url, "--node", "Bad Node"]) == 1
+    assert drive.main(["recording", "--broker", broker.url, "--fail-on", "disgust", "--wait",
+                       "--node", "cannot-start-5"]) == 2
+    assert "cannot open driver 'recording': bad option" in capsys.readouterr().err
+    assert drive.main(["recording", "--broker", broker.url, "--node", "Bad Node"]) == 2
     assert "node 'Bad Node'" in capsys.readouterr().err
 
     def broken_entry_point(name: str) -> type[DriverPlugin]:
@@ -199,3 +205,10 @@ def test_drive_main_cannot_start(broker, monkeypatch, dead_port, capsys) -> None
     monkeypatch.setattr(drive, "load_plugin", broken_entry_point)
     assert drive.main(["broken", "--broker", broker.url, "--node", "cannot-start-4"]) == 1
     assert "driver 'broken' cannot be loaded: AttributeError" in capsys.readouterr().err
+
+
+def test_the_driver_name_is_found_after_wait_and_heartbeat() -> None:
+    import ferhal.drive as drive
+
+    pre, _ = drive._pre_parser().parse_known_args(["--heartbeat", "3", "--wait", "icub", "--port", "loop://"])
+    assert pre.name == "icub"

@@ -89,11 +89,16 @@ class FakeBroker:
                     elif kind == 8:  # SUBSCRIBE: grant every filter at self.granted
                         filters = 0
                         pos = 2
+                        names = []
                         while pos < len(body):
-                            pos += 2 + int.from_bytes(body[pos : pos + 2], "big") + 1
+                            size = int.from_bytes(body[pos : pos + 2], "big")
+                            names.append(body[pos + 2 : pos + 2 + size])
+                            pos += 2 + size + 1
                             filters += 1
                         conn.sendall(bytes((0x90, 2 + filters)) + body[:2] + bytes((self.granted,)) * filters)
-                        self.subscribed.set()
+                        # ready once it follows its input (a node first reads back its own status topic)
+                        if any(not n.startswith(b"ferhal/status/") for n in names):
+                            self.subscribed.set()
                     elif kind == 3:  # PUBLISH from the client
                         self.published.append(body[2 : 2 + int.from_bytes(body[:2], "big")].decode("utf-8", "replace"))
                     elif kind == 12:  # PINGREQ
