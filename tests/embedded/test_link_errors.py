@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from ferhal import DriverError
+from ferhal import ConfigError, DriverError
 from ferhal.link import CanDevice, SerialDevice
 from ferhal.protocol import State, StatusMessage
 
@@ -22,7 +22,8 @@ def test_a_missing_serial_device_is_named(tmp_path: Path) -> None:
 
 
 def test_an_unknown_url_scheme_is_named() -> None:
-    with pytest.raises(DriverError, match=r"^cannot open serial port 'nosuch://x': "):
+    # a permanent configuration error (exit 2, never retried), not a device that is away
+    with pytest.raises(ConfigError, match=r"^serial port 'nosuch://x': invalid URL, protocol 'nosuch' not known"):
         SerialDevice("nosuch://x")
 
 
