@@ -88,15 +88,15 @@ def child_args(comp: Component, broker: str, node: str, quiet: bool,
         args = [f"--broker={broker}", f"--camera={o['name']}",
                 f"--topic={o['topic'] or 'ferhal/frames/' + o['name']}", f"--fps={o['fps']:g}",
                 f"--size={size}", f"--encoding={o['format']}", f"--quality={o['quality']}",
-                f"--node={_child_node(node, comp)}", f"--max-pixels={o['max_pixels']}"]
+                f"--node={_child_node(node, comp)}", f"--max-pixels={o['max_pixels']}", "--wait"]
         return args + (["--loop"] if o["loop"] else []) + q + ["--", o["source"]]
     if comp.kind == "fer":
         return [f"--broker={broker}", f"--model={o['model']}", f"--input={o['input']}", f"--output={o['output']}",
                 f"--threads={o['threads']}", f"--detector={o['detector']}", f"--track={o['track']}",
-                f"--node={_child_node(node, comp)}", f"--max-pixels={o['max_pixels']}"] + q
+                f"--node={_child_node(node, comp)}", f"--max-pixels={o['max_pixels']}", "--wait"] + q
     if comp.kind == "driver":
         plugin = driver_plugin(comp)
-        args = [f"--broker={broker}", f"--node={_child_node(node, comp)}"]
+        args = [f"--broker={broker}", f"--node={_child_node(node, comp)}", "--wait"]
         if o["topic"]:
             args += [f"--topic={o['topic']}"]
         options = plugin.option_args(o["options"] or {}, allow_port_schemes)

@@ -180,3 +180,21 @@ def test_plan_hides_broker_passwords(tmp_path: Path) -> None:
     r = run(tmp_path, text, "--set", "broker=mqtt://lab:s3cret@127.0.0.1:1883")
     assert r.returncode == 0, r.stderr
     assert "s3cret" not in r.stdout and "mqtt://lab:***@127.0.0.1:1883" in r.stdout
+
+
+def test_tools_in_a_topology_run_with_wait() -> None:
+    """DECISIONS: topology nodes wait and retry for their device and broker (`--wait`), so a node started
+    before its broker or with its robot still booting comes up by itself instead of exiting."""
+    from ferhal.topology.model import parse_topology
+    from ferhal.topology.runner import child_args
+
+    topo = parse_topology(
+        'broker = "mqtt://127.0.0.1:1883"\n'
+        '[[nodes.a.camera]]\nname = "cam0"\nsource = "x.png"\n'
+        '[[nodes.a.fer]]\n'
+        '[[nodes.a.driver]]\ndriver = "icub"\noptions = { port = "/dev/ttyACM0" }\n',
+        "t.toml",
+    )
+    for comp in topo.nodes["a"].components:
+        args = child_args(comp, topo.broker, "a", quiet=False)
+        assert "--wait" in args[: args.index("--")] if "--" in args else "--wait" in args, (comp.kind, args)
