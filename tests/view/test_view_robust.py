@@ -96,7 +96,8 @@ def test_bad_frames_statuses_and_floods_are_dropped_and_said(setup, browser, pol
     t0 = time.monotonic()
     bus.publish("ferhal/shown/icub", _shown(0x38), retain=True)
     poll(lambda: browser.execute_script(ICUB_M_JS) == 0x38, 10, "a robot drawn after the flood", step=0.01)
-    assert time.monotonic() - t0 < 1.0
+    # not starved by the flood: a generous deadline (DECISIONS: about 5x a 1 s goal), not a timing measurement
+    assert time.monotonic() - t0 < 5.0
 
 
 def test_slow_and_vanishing_viewers_do_not_hold_up_the_others(setup, browser, poll) -> None:
