@@ -54,10 +54,15 @@ def test_round_trip_byte_identical_in_order(broker, recorder, collector, run_fer
         bus.publish("ferhal/status/cam", status, retain=True)
         assert bus.flush(10)
     out = tmp_path / "s.mcap"
-    rec = recorder(out, broker.url, "ferhal/#", "lab/#", "--flush-interval", "0.2")
+    rec = recorder(out, broker.url, "ferhal/#", "lab/#", "--flush-interval", "0.2", "--status-every", "0.2")
     items = _stream(60)
     _publish(broker.url, items)
-    time.sleep(0.5)
+
+    def all_recorded() -> bool:  # polled, not slept for: a slow machine may need longer than a fixed pause
+        counts = re.findall(r"(\d+) msgs", rec.stderr())
+        return bool(counts) and int(counts[-1]) >= len(items) + 1
+
+    wait_for(all_recorded, 10, "the recorder's status line to count every message")
     assert rec.stop() == 0, rec.stderr()
     assert "0 dropped" in rec.stderr() or "DROPPED" not in rec.stderr()
     assert f"wrote {out}: {len(items) + 1} messages" in rec.stderr()
