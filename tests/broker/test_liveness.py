@@ -135,14 +135,17 @@ def test_idle_sockets_do_not_lock_out_a_real_client(ferhal_factory) -> None:
     try:
         for _ in range(1100):
             idle.append(socket.create_connection(("127.0.0.1", b.port), timeout=10))
+        # a generous deadline for a loaded 2-core CI machine, still well under the 5 s connect_timeout after
+        # which idle sockets would be dropped anyway (a lock-out would show as a wait of at least that)
+        limit = 3.0
         for _attempt in range(3):
             start = time.monotonic()
             r = Raw(b.port)
-            r.sock.settimeout(1.0)
+            r.sock.settimeout(limit)
             r.send_packet(codec.Connect(client_id=uid("real"), keep_alive=30))
-            ack = r.read(timeout=max(0.01, 1.0 - (time.monotonic() - start)))
+            ack = r.read(timeout=max(0.01, limit - (time.monotonic() - start)))
             assert ack == codec.Connack(0, False), ack
-            assert time.monotonic() - start < 1.0
+            assert time.monotonic() - start < limit
             r.close()
     finally:
         for s in idle:
