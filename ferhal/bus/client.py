@@ -348,8 +348,9 @@ class Bus:
         if patterns:
             rc, mid = client.subscribe(list(patterns.items()))
             self._remember_filters(mid, list(patterns))
-        if status is not None and self.node is not None:
-            self._publish_status(*status)
+        with self._lock:  # as the heartbeat: a reconnect racing close() must not put "online" back after it
+            if status is not None and self.node is not None and not self._closed:
+                self._publish_status(*status)
         self._connack.set()
 
     @_guarded

@@ -153,3 +153,18 @@ def test_a_broker_refusing_the_status_read_back_still_lets_the_node_connect(brok
     bus = closing(ferhal.connect(broker.url, node="no-readback", heartbeat=0))
     bus.set_status(State.ONLINE, "up")  # seq then follows the clock alone
     assert bus.status == (State.ONLINE, "up")
+
+
+def test_a_reconnect_racing_close_does_not_republish_the_status(broker, closing, monkeypatch) -> None:
+    """paho may reconnect while close() runs (the connection was down): its on_connect must not put the node's
+    last status ("online") back, since the clean DISCONNECT that follows discards the will and nobody would
+    ever correct it (seen in the multi-host camera-switch test)."""
+    from types import SimpleNamespace
+
+    bus = ferhal.connect(broker.url, node="racing-close", heartbeat=0)
+    bus.set_status(State.ONLINE, "running")
+    bus.close()
+    sent: list[tuple[int, str]] = []
+    monkeypatch.setattr(bus, "_publish_status", lambda state, detail: sent.append((state, detail)))
+    bus._on_connect(bus._client, None, None, SimpleNamespace(is_failure=False), None)  # the late reconnect
+    assert sent == []
