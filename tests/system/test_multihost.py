@@ -181,8 +181,8 @@ def test_camera_switched_with_set(lab: LabRun) -> None:
     _switch(lab, "happy")
     # Pepper's camera looks at a neutral face. The two camera hosts and the router (pc-a, with the broker) are
     # started again with --set cam_source=pepper; the other hosts keep running and reconnect by themselves.
-    # pc-webcam stops while the broker is up: a tool that stops while its bus is reconnecting can leave its
-    # "online" status retained (Bus.close races paho's reconnect; reported, see the multi-host README notes).
+    # pc-webcam stops while the broker is up (a tool closing while its bus reconnects used to leave "online"
+    # retained; tests/bus/test_status.py::test_a_reconnect_racing_close_does_not_republish_the_status).
     lab.cam_source = "pepper"
     fades = lab.fades(WHITE)
     for node in ("pc-webcam", "pc-pepper", "pc-a"):
