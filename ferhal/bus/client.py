@@ -221,6 +221,7 @@ class Bus:
         self._connack_error: str | None = None
         self._connected = threading.Event()
         self._closed = False
+        self._goodbye = STOPPED  # the detail close() leaves (also said by a reconnect that races close())
         self._clock = StatusClock()
         self._status: tuple[int, str] | None = None
         #: whether this node ever said it is online: a node that never was leaves no status behind
@@ -349,8 +350,11 @@ class Bus:
             rc, mid = client.subscribe(list(patterns.items()))
             self._remember_filters(mid, list(patterns))
         with self._lock:  # as the heartbeat: a reconnect racing close() must not put "online" back after it
-            if status is not None and self.node is not None and not self._closed:
-                self._publish_status(*status)
+            if status is not None and self.node is not None:
+                if not self._closed:
+                    self._publish_status(*status)
+                elif self._was_online:  # close() found the connection down and could not say goodbye: say it now
+                    self._publish_status(0, self._goodbye)
         self._connack.set()
 
     @_guarded
@@ -787,6 +791,7 @@ class Bus:
             if self._closed:
                 return
             self._closed = True
+            self._goodbye = detail
             sinks = list(self._sinks)
             was_online = self._was_online
         self._stop_beat.set()

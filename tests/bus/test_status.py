@@ -155,10 +155,11 @@ def test_a_broker_refusing_the_status_read_back_still_lets_the_node_connect(brok
     assert bus.status == (State.ONLINE, "up")
 
 
-def test_a_reconnect_racing_close_does_not_republish_the_status(broker, closing, monkeypatch) -> None:
-    """paho may reconnect while close() runs (the connection was down): its on_connect must not put the node's
-    last status ("online") back, since the clean DISCONNECT that follows discards the will and nobody would
-    ever correct it (seen in the multi-host camera-switch test)."""
+def test_a_reconnect_racing_close_says_goodbye_not_online(broker, closing, monkeypatch) -> None:
+    """paho may reconnect while close() runs (close found the connection down, so it could not say goodbye):
+    its on_connect must say the goodbye, not put the node's last status ("online") back, since the clean
+    DISCONNECT that follows discards the will and nobody would ever correct it (seen in the multi-host
+    camera-switch test, after a broker restart that restored the retained "online")."""
     from types import SimpleNamespace
 
     bus = ferhal.connect(broker.url, node="racing-close", heartbeat=0)
@@ -167,4 +168,4 @@ def test_a_reconnect_racing_close_does_not_republish_the_status(broker, closing,
     sent: list[tuple[int, str]] = []
     monkeypatch.setattr(bus, "_publish_status", lambda state, detail: sent.append((state, detail)))
     bus._on_connect(bus._client, None, None, SimpleNamespace(is_failure=False), None)  # the late reconnect
-    assert sent == []
+    assert sent == [(0, "stopped")]  # State.OFFLINE with close()'s default detail
