@@ -6,9 +6,8 @@ import subprocess
 import sys
 import threading
 
-from ferhal.protocol import State, StatusMessage
-
 import ferhal
+from ferhal.protocol import State, StatusMessage
 
 
 class Collect:
