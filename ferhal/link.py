@@ -85,6 +85,8 @@ class LinkBridge:
         self.queue = MessageStream(queue_size)
         self.ever_connected = False
         self._lock = threading.Lock()
+        #: held from a status's seq to its publication: the heartbeat can never land a stale status last
+        self._status_lock = threading.Lock()
         self._last_status: tuple[int, str] | None = None
         self._last_sent = 0.0
         self._last_face: ExpressionMessage | None = None
@@ -105,6 +107,10 @@ class LinkBridge:
             self.counts["up"] += 1
 
     def _publish_status(self, state: int, detail: str) -> None:
+        with self._status_lock:
+            self._publish_status_locked(state, detail)
+
+    def _publish_status_locked(self, state: int, detail: str) -> None:
         msg = StatusMessage(state=State(state), detail=detail or None, source=self.source, seq=self.clock.next(),
                             stamp=now_us())
         self._last_status, self._last_sent = (state, detail), time.monotonic()
@@ -118,8 +124,9 @@ class LinkBridge:
     def heartbeat(self, period: float) -> None:
         """Re-publish the device's last status when nothing was relayed for ``period`` s (a lost device
         cannot send its own heartbeat)."""
-        if self._last_status is not None and time.monotonic() - self._last_sent >= period:
-            self._publish_status(*self._last_status)
+        with self._status_lock:  # the last status read and re-sent as one step (no newer one in between)
+            if self._last_status is not None and time.monotonic() - self._last_sent >= period:
+                self._publish_status_locked(*self._last_status)
 
     def enqueue(self, msg: Message) -> None:
         """Queue a bus message for the device without ever blocking (the oldest is dropped when full)."""

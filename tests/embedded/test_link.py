@@ -242,3 +242,38 @@ def test_link_refuses_bad_can_ids_in_one_line(dead_port, args, rule) -> None:
     assert proc.returncode == 2, proc.stderr  # a configuration error
     assert rule in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_a_heartbeat_never_republishes_a_status_older_than_the_one_relayed_meanwhile() -> None:
+    """The retained status topic keeps the last publication: a heartbeat built from the old status
+    must not reach the bus after a newer status the device sent meanwhile (nor with a lower seq)."""
+    in_heartbeat = threading.Event()
+    release = threading.Event()
+    published: list[StatusMessage] = []
+    lock = threading.Lock()
+
+    def publish(topic: str, msg: object, retain: bool) -> None:
+        if threading.current_thread().name == "beat" and isinstance(msg, StatusMessage):
+            in_heartbeat.set()
+            assert release.wait(10)
+        with lock:
+            published.append(msg)  # type: ignore[arg-type]
+
+    bridge = LinkBridge("board", publish)
+    bridge.from_device(StatusMessage(state=State.ONLINE, detail="showing off", source="board", seq=1, stamp=1))
+    beat = threading.Thread(target=bridge.heartbeat, args=(0.0,), name="beat", daemon=True)
+    beat.start()
+    assert in_heartbeat.wait(10)  # the heartbeat has built its message and is publishing it
+    relay = threading.Thread(target=bridge.from_device, daemon=True,
+                             args=(StatusMessage(state=State.FAULT, detail="lid jammed", source="board", seq=2,
+                                                 stamp=2),))
+    relay.start()
+    relay.join(0.5)  # without the fix the newer status goes out now, before the heartbeat's
+    release.set()
+    beat.join(10)
+    relay.join(10)
+    assert not beat.is_alive() and not relay.is_alive()
+    assert [m.state for m in published] == [State.ONLINE, State.ONLINE, State.FAULT]
+    assert "lid jammed" in (published[-1].detail or "")
+    seqs = [m.seq for m in published]
+    assert seqs == sorted(seqs) and len(set(seqs)) == 3
