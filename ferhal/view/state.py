@@ -42,6 +42,9 @@ TIMELINE_POINTS = 6000
 #: a status older than this (seconds) is marked stale: three heartbeats of 5 s
 STALE_AFTER_S = 15.0
 _LAST_DROPS = 8
+#: distinct drop reasons counted by name; later new ones are counted together (reasons carry seqs and names)
+MAX_DROP_REASONS = 32
+OTHER_DROPS = "other reasons (see the last drops)"
 
 CATEGORY_NAMES = ("neutral", "happy", "sad", "surprise", "fear", "disgust", "anger", "contempt")
 
@@ -136,7 +139,8 @@ class ViewState:
     def drop(self, reason: str, topic: str = "") -> None:
         """Count a message the view did not take, and remember the last few reasons for the page."""
         with self._lock:
-            self.drops[reason] += 1
+            key = reason if reason in self.drops or len(self.drops) < MAX_DROP_REASONS else OTHER_DROPS
+            self.drops[key] += 1
             where = f" on {topic[:80]}" if topic else ""
             self.last_drops.append(f"{reason}{where}")
             self._bump("drops")

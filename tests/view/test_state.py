@@ -88,3 +88,16 @@ def test_old_statuses_are_stale_and_the_timeline_keeps_60_s() -> None:
     st.tick()
     pts = st.item("timeline")["points"]  # type: ignore[index]
     assert [(p[1], p[2]) for p in pts] == [("esr9", "sad")] and pts[0][0] == -40.0
+
+
+def test_a_flood_of_distinct_bad_messages_keeps_the_drop_counts_bounded() -> None:
+    """Each bad frame's reason names its seq: 2000 of them must not make 2000 counters (memory, and the
+    drops item every browser is sent), yet every one is counted and the last ones are still told."""
+    st = ViewState(clock=Clock())
+    for i in range(2000):
+        st.ingest("ferhal/frames/b", encode(FrameMessage(source="b", seq=i, width=2, height=2,
+                                                         encoding=Encoding.PNG, data=b"GIF89a....")))
+    d = st.item("drops")
+    assert d is not None and d["total"] == 2000
+    assert len(d["counts"]) <= 33
+    assert d["last"][-1].startswith("frame 1999 of b:")
