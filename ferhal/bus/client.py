@@ -441,11 +441,14 @@ class Bus:
         detail = detail or ""
         if not isinstance(detail, str) or len(detail.encode("utf-8")) > 256:
             raise ConfigError(f"status detail {detail!r} must be a string of at most 256 UTF-8 bytes")
-        with self._lock:
+        with self._lock:  # held while publishing, as the heartbeat: nothing lands after close()'s goodbye
+            if self._closed:
+                log.debug("status %s %r set after close: not published", State(state).name, detail)
+                return
             self._status = (int(state), detail)
             self._was_online = self._was_online or state == State.ONLINE
-        if self._connected.is_set():
-            self._publish_status(int(state), detail)
+            if self._connected.is_set():
+                self._publish_status(int(state), detail)
 
     def _observe_status(self, _topic: str, message: Any) -> None:
         if isinstance(message, StatusMessage):

@@ -199,3 +199,21 @@ def test_subscribe_and_set_status_while_the_broker_is_down(broker, closing, wait
         if item is not None:
             break
     assert item == ("late/x", b"hello")
+
+
+def test_a_status_set_while_close_says_goodbye_does_not_outlive_it(broker, closing) -> None:
+    """Another thread's set_status landing inside close() (after the goodbye, before the disconnect)
+    must not leave the node retained as online: close() is the last word."""
+    node = ferhal.connect(broker.url, node="racy-node")
+    node.set_status(State.ONLINE, "working")
+    flush = node.flush
+
+    def flush_with_a_late_status(timeout: float = 2.0) -> bool:
+        node.set_status(State.ONLINE, "a late report from another thread")
+        return flush(timeout)
+
+    node.flush = flush_with_a_late_status  # type: ignore[method-assign]
+    node.close()
+    late = _connect(broker, closing).messages("ferhal/status/racy-node", timeout=10)
+    msg = next(late)[1]
+    assert (msg.state, msg.detail) == (State.OFFLINE, "stopped")
