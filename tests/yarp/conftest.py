@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 
@@ -35,16 +35,3 @@ def face(names: YarpNameServer) -> Iterator[IcubYarpMock]:
     finally:
         mock.close()
 
-
-@pytest.fixture
-def closing() -> Iterator[Callable[[object], object]]:
-    """Register things with close() to be closed after the test."""
-    things: list[object] = []
-
-    def add(thing: object) -> object:
-        things.append(thing)
-        return thing
-
-    yield add
-    for thing in reversed(things):
-        thing.close()  # type: ignore[attr-defined]
