@@ -205,14 +205,18 @@ class Bridge:
         except ferhal.bus.BusError as exc:  # e.g. a users file and no anonymous clients: the bridge needs `local`
             raise ConfigError(f"[[bridge]] {self.cfg.name}: cannot connect to this broker ({exc}); "
                               "set local = \"mqtt://USER:PASSWORD@HOST:PORT\" for a user it accepts") from None
-        self.remote = self._remote_bus()
-        for t in self.cfg.topics:
-            if t.direction in ("out", "both"):
-                self.local.subscribe(t.local_prefix + t.pattern, self._handler(t, "out"), qos=t.qos, raw=True,
-                                     with_retain=True)
-            if t.direction in ("in", "both"):
-                self.remote.subscribe(t.remote_prefix + t.pattern, self._handler(t, "in"), qos=t.qos, raw=True,
-                                      with_retain=True)
+        try:
+            self.remote = self._remote_bus()
+            for t in self.cfg.topics:
+                if t.direction in ("out", "both"):
+                    self.local.subscribe(t.local_prefix + t.pattern, self._handler(t, "out"), qos=t.qos, raw=True,
+                                         with_retain=True)
+                if t.direction in ("in", "both"):
+                    self.remote.subscribe(t.remote_prefix + t.pattern, self._handler(t, "in"), qos=t.qos,
+                                          raw=True, with_retain=True)
+        except BaseException:  # nothing half-started stays connected (the broker exits 2 on a config error)
+            self.stop()
+            raise
         log.info("bridge %s: %s <-> %s, %d topic(s)", self.cfg.name, self.local.url, self.remote.url,
                  len(self.cfg.topics))
         return self
@@ -253,12 +257,16 @@ def start_bridges(bridges: list[BridgeConfig], address: tuple[str, int] | None) 
         return []
     if address is None and any(not b.local for b in bridges):
         raise ConfigError("[[bridge]] needs the plain listener, or local = URL of this broker")
-    out = []
-    for cfg in bridges:
-        host, port = address or ("127.0.0.1", 1883)
-        host = "127.0.0.1" if host in ("0.0.0.0", "") else "::1" if host == "::" else host
-        local = f"mqtt://[{host}]:{port}" if ":" in host else f"mqtt://{host}:{port}"
-        out.append(Bridge(cfg, local).start())
+    out: list[Bridge] = []
+    try:
+        for cfg in bridges:
+            host, port = address or ("127.0.0.1", 1883)
+            host = "127.0.0.1" if host in ("0.0.0.0", "") else "::1" if host == "::" else host
+            local = f"mqtt://[{host}]:{port}" if ":" in host else f"mqtt://{host}:{port}"
+            out.append(Bridge(cfg, local).start())
+    except BaseException:  # the bridges started before the one that failed are stopped again
+        stop_bridges(out)
+        raise
     return out
 
 

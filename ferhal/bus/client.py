@@ -242,23 +242,14 @@ class Bus:
         self._sub_filters: OrderedDict[int, list[str]] = OrderedDict()
         self._granted: dict[str, int] = {}
 
-        self._client = _GuardedClient(
-            callback_api_version=CallbackAPIVersion.VERSION2,
-            client_id=client_id or _client_id(self.node),
-            clean_session=True,
-            protocol=mqtt.MQTTv311,
-        )
-        if paho_log.isEnabledFor(logging.DEBUG):  # paho logs every packet: costly when nobody reads it
-            self._client.enable_logger(paho_log)
-        if url.username is not None:
-            self._client.username_pw_set(url.username, url.password)
+        self._ca: str | None = None
         if url.tls:
-            ca = ca_file or url.ca_file
-            if ca is not None and not os.path.isfile(ca):
-                raise ConfigError(f"CA file {ca!r} for {url} does not exist")
-            self._client.tls_set(ca_certs=ca, cert_reqs=ssl.CERT_REQUIRED)
+            self._ca = ca_file or url.ca_file
+            if self._ca is not None and not os.path.isfile(self._ca):
+                raise ConfigError(f"CA file {self._ca!r} for {url} does not exist")
         elif ca_file is not None:
             raise ConfigError(f"ca_file {ca_file!r} given for {url}: a CA file needs an mqtts:// URL")
+        self._client = self._new_client(client_id or _client_id(self.node))
         # QoS 1/2 publishes wait in paho while the connection is down; paho's default is no bound
         self._client.max_queued_messages_set(max_queued)
         self._client.reconnect_delay_set(min_delay=reconnect_min, max_delay=reconnect_max)  # type: ignore[arg-type]
@@ -272,6 +263,22 @@ class Bus:
         self._update_max_packet()
         self._client.on_refused = self._on_refused
         self._client.allowed_qos = self._allowed_qos
+
+    def _new_client(self, client_id: str) -> _GuardedClient:
+        """A paho client for this bus's URL (credentials, TLS), not yet connected."""
+        client = _GuardedClient(
+            callback_api_version=CallbackAPIVersion.VERSION2,
+            client_id=client_id,
+            clean_session=True,
+            protocol=mqtt.MQTTv311,
+        )
+        if paho_log.isEnabledFor(logging.DEBUG):  # paho logs every packet: costly when nobody reads it
+            client.enable_logger(paho_log)
+        if self.url.username is not None:
+            client.username_pw_set(self.url.username, self.url.password)
+        if self.url.tls:
+            client.tls_set(ca_certs=self._ca, cert_reqs=ssl.CERT_REQUIRED)
+        return client
 
     # -- connection ------------------------------------------------------------------------
 
@@ -798,22 +805,75 @@ class Bus:
             sinks = list(self._sinks)
             was_online = self._was_online
         self._stop_beat.set()
+        said = False
         if self.node is not None and self._connected.is_set():
+            said = True
             if was_online:
                 self._publish_status(0, detail)
             else:
                 self._clear_status()
         # paho 2.2 can garble the last packets when disconnect() races the network thread's
         # writes, so everything published goes out (or times out) before the DISCONNECT.
-        if not self._on_network_thread() and not self.flush(timeout):
+        off_thread = not self._on_network_thread()
+        if off_thread and not self.flush(timeout):
             log.warning("closing %s with publishes not yet acknowledged", self.url)
         self._client.disconnect()
         self._client.loop_stop()
         self._connected.clear()
+        if self.node is not None and not said and off_thread and self._counts["connects"]:
+            # The connection was down (paho between tries): whatever the broker holds for us, an "online"
+            # restored after its restart say, would stay for ever; say the goodbye over a connection of its own.
+            self._goodbye_aside(was_online, detail, timeout)
         for sink in sinks:
             sink.close()
         with self._ack_cond:
             self._ack_cond.notify_all()
+
+    def _goodbye_aside(self, was_online: bool, detail: str, timeout: float) -> bool:
+        """Publish the goodbye (or clear a never-online status) over a short connection of its own, once the
+        bus's own client has stopped (so nothing it sends can come after); False if the broker is not there."""
+        assert self.node is not None
+        payload = _payload(self._status_message(0, detail)) if was_online else b""
+        side = self._new_client(_client_id(self.node))
+        side.on_socket_open = _no_delay
+        side.connect_timeout = timeout
+        answered = threading.Event()
+        refused: list[str] = []
+
+        def on_connect(_c: Any, _u: Any, _f: Any, reason: Any, _p: Any) -> None:
+            if reason.is_failure:
+                refused.append(str(reason))
+            answered.set()
+
+        side.on_connect = on_connect
+        deadline = time.monotonic() + timeout
+        try:
+            side.connect(self.url.host, self.url.port, keepalive=max(5, int(timeout) + 1))
+        except (OSError, ssl.SSLError, ValueError) as exc:
+            log.warning("closed with the connection to %s down and could not say goodbye on %s: %s; the broker "
+                        "keeps what it has there", self.url, status_topic(self.node), exc)
+            return False
+        side.loop_start()
+        try:
+            if not answered.wait(max(0.0, deadline - time.monotonic())) or refused:
+                why = refused[0] if refused else f"no CONNACK within {timeout:g} s"
+                log.warning("closed with the connection to %s down and could not say goodbye on %s: %s",
+                            self.url, status_topic(self.node), why)
+                return False
+            info = side.publish(status_topic(self.node), payload, qos=1, retain=True)
+            info.wait_for_publish(max(0.05, deadline - time.monotonic()))
+            if not info.is_published():
+                log.warning("goodbye on %s not acknowledged by %s within %g s", status_topic(self.node),
+                            self.url, timeout)
+                return False
+            log.debug("said goodbye on %s over a connection of its own", status_topic(self.node))
+            return True
+        except (RuntimeError, ValueError) as exc:  # paho could not queue it (the connection dropped again)
+            log.warning("could not say goodbye on %s: %s", status_topic(self.node), exc)
+            return False
+        finally:
+            side.disconnect()
+            side.loop_stop()
 
     def __enter__(self) -> Bus:
         return self

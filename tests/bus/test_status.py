@@ -168,3 +168,56 @@ def test_a_reconnect_racing_close_says_goodbye_not_online(broker, closing, monke
     monkeypatch.setattr(bus, "_publish_status", lambda state, detail: sent.append((state, detail)))
     bus._on_connect(bus._client, None, None, SimpleNamespace(is_failure=False), None)  # the late reconnect
     assert sent == [(0, "stopped")]  # State.OFFLINE with close()'s default detail
+
+
+def _retained_status(url: str, node: str, timeout: float = 5.0) -> StatusMessage | None:
+    """The status a new subscriber is given for ``node`` (None if nothing is retained within ``timeout``)."""
+    got: list[StatusMessage] = []
+    done = threading.Event()
+
+    def on(_topic: str, msg: object) -> None:
+        if isinstance(msg, StatusMessage):
+            got.append(msg)
+            done.set()
+
+    with ferhal.connect(url) as reader:
+        reader.subscribe(f"ferhal/status/{node}", on)
+        done.wait(timeout)
+    return got[-1] if got else None
+
+
+def test_close_while_reconnecting_says_goodbye_over_a_connection_of_its_own(broker, closing, wait_for) -> None:
+    """A broker restarted with persistence restores a node's retained "online"; if the node is stopped before
+    its bus reconnected (paho waits out its backoff), close() must still replace that "online" with its
+    goodbye: over a short connection of its own, since the reconnecting one is down (the multi-host camera
+    switch left a stopped camera "online" for ever this way)."""
+    bus = ferhal.connect(broker.url, node="down-at-close", heartbeat=0, reconnect_min=30, reconnect_max=30)
+    bus.set_status(State.ONLINE, "running")
+    assert bus.flush(5)
+    broker.kill()
+    wait_for(lambda: not bus.connected, 10, "the bus to notice the broker is gone")
+    broker.start()  # the same port; paho's next try is 30 s away
+    restored = StatusMessage(state=State.ONLINE, detail="running", source="down-at-close", seq=7, stamp=1)
+    with ferhal.connect(broker.url) as other:  # what persistence would have restored
+        other.publish("ferhal/status/down-at-close", restored, qos=1, retain=True)
+        assert other.flush(5)
+    assert (_retained_status(broker.url, "down-at-close") or restored).state == State.ONLINE  # positive control
+    bus.close()
+    left = _retained_status(broker.url, "down-at-close")
+    assert left is not None, "the goodbye was not published"
+    assert (left.state, left.detail) == (State.OFFLINE, "stopped")
+    assert left.seq != 7
+
+
+def test_close_with_the_broker_gone_gives_up_within_its_timeout(broker, dead_port, wait_for) -> None:
+    """No broker at close(): the goodbye cannot be said; close() says so and returns within its timeout."""
+    import time
+
+    bus = ferhal.connect(broker.url, node="gone-at-close", heartbeat=0, reconnect_min=30, reconnect_max=30)
+    bus.set_status(State.ONLINE, "running")
+    broker.kill()
+    wait_for(lambda: not bus.connected, 10, "the bus to notice the broker is gone")
+    started = time.monotonic()
+    bus.close(timeout=1.0)
+    assert time.monotonic() - started < 10  # generous: 1 s for the goodbye, up to 1 s for paho's loop to end
+    assert bus.closed

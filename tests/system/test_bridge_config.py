@@ -46,3 +46,37 @@ def test_bridge_refused_by_its_own_broker_is_exit_2(tmp_path: Path) -> None:
     errors = [line for line in r.stderr.splitlines() if line.startswith("ferhal-broker: ")]
     assert len(errors) == 1 and "[[bridge]] b: cannot connect to this broker" in errors[0], r.stderr
     assert "set local = " in errors[0] and "Traceback" not in r.stderr
+
+
+def _bridges(broker_url: str, *remotes: str) -> list:
+    from ferhal.broker.bridge import parse_bridges
+
+    local = broker_url
+    return parse_bridges([
+        {"name": f"b{i}", "remote": remote, "local": local, "topics": [{"pattern": "lab/#"}]}
+        for i, remote in enumerate(remotes)
+    ])
+
+
+def test_a_bridge_that_fails_part_way_closes_what_it_opened(broker, tmp_path: Path, monkeypatch) -> None:
+    """A remote side that cannot even be set up (its CA file is missing) after the local side connected: the
+    local connection is closed again, and bridges started before it in the same call are stopped too."""
+    from ferhal.broker import bridge as bridge_mod
+    from ferhal.errors import ConfigError
+
+    started: list = []
+    real_start = bridge_mod.Bridge.start
+
+    def recording_start(self):  # type: ignore[no-untyped-def]
+        started.append(self)
+        return real_start(self)
+
+    monkeypatch.setattr(bridge_mod.Bridge, "start", recording_start)
+    missing = tmp_path / "no-such-ca.pem"
+    cfgs = _bridges(broker.url, broker.url, f"mqtts://127.0.0.1:1?ca={missing}")
+    with pytest.raises(ConfigError, match="no-such-ca.pem"):
+        bridge_mod.start_bridges(cfgs, None)
+    assert [b.cfg.name for b in started] == ["b0", "b1"]
+    good, bad = started
+    assert good.local.closed and good.remote.closed  # the bridge that had started is stopped
+    assert bad.local is not None and bad.local.closed  # the failing one's local side is not left connected

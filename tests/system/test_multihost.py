@@ -177,11 +177,6 @@ def test_broker_sigkilled_keeps_retained_with_persistence(lab: LabRun) -> None:
     _online_truthfully(lab)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known bug, open: after the broker restart of the persistence test restores pc-webcam-camera1's retained "
-    "'online', the camera is stopped while paho is still reconnecting; close() finds the connection down, the "
-    "goodbye said by the racing reconnect does not get out before the DISCONNECT, and the restored 'online' "
-    "stays (passes when run alone). The rest of this test passes; see the issue-13 note"))
 def test_camera_switched_with_set(lab: LabRun) -> None:
     _switch(lab, "happy")
     # Pepper's camera looks at a neutral face. The two camera hosts and the router (pc-a, with the broker) are
