@@ -186,15 +186,21 @@ class Bridge:
         self.echoes = {"local": _Echoes(cfg.echo_s), "remote": _Echoes(cfg.echo_s)}
 
     def _remote_bus(self) -> Any:
-        """The remote side's connection, made in the background: the other site may be down when we start."""
+        """The remote side's connection, not yet connected (``_connect_remote`` does it in the background: the
+        other site may be down when we start)."""
         from ferhal.bus.client import Bus
 
+        # a persistent session there (clean session 0, a fixed client id): the other site's broker keeps the
+        # QoS 1/2 messages of our `in` topics while the link is down, and hands them over on the reconnect
         bus = Bus(parse_url(self.cfg.remote), client_id=f"ferhal-bridge-{self.cfg.name}", reconnect_min=0.5,
-                  reconnect_max=self.cfg.reconnect_max, max_queued=self.cfg.queue)
+                  reconnect_max=self.cfg.reconnect_max, max_queued=self.cfg.queue, clean_session=False)
         bus._client.connect_timeout = 5.0
-        bus._client.connect_async(bus.url.host, bus.url.port, keepalive=30)
-        bus._client.loop_start()  # paho connects, and reconnects with backoff, on its own thread
         return bus
+
+    def _connect_remote(self) -> None:
+        """Start connecting to the other site (after subscribing: its broker may hand over kept messages at once)."""
+        self.remote._client.connect_async(self.remote.url.host, self.remote.url.port, keepalive=30)
+        self.remote._client.loop_start()  # paho connects, and reconnects with backoff, on its own thread
 
     def start(self) -> Bridge:
         import ferhal.bus
@@ -214,6 +220,7 @@ class Bridge:
                 if t.direction in ("in", "both"):
                     self.remote.subscribe(t.remote_prefix + t.pattern, self._handler(t, "in"), qos=t.qos,
                                           raw=True, with_retain=True)
+            self._connect_remote()
         except BaseException:  # nothing half-started stays connected (the broker exits 2 on a config error)
             self.stop()
             raise

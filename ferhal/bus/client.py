@@ -200,8 +200,13 @@ class Bus:
         max_queued: int = 10_000,
         heartbeat: float | None = DEFAULT_HEARTBEAT,
         max_pixels: int = DEFAULT_MAX_PIXELS,
+        clean_session: bool = True,
     ) -> None:
         self.url = url
+        #: False: the broker keeps this client's subscriptions and QoS 1/2 messages while it is away
+        #: (MQTT 3.1.1 §3.1.2.4); needs a fixed ``client_id``, and the subscriptions made before connecting,
+        #: or the kept messages arrive before their handler (the broker bridge does both)
+        self.clean_session = clean_session
         #: seconds between re-publications of the node's status (None: never)
         self.heartbeat = float(heartbeat) if heartbeat else None
         #: frames of more pixels are refused; every other topic's payloads are bounded by size
@@ -249,7 +254,7 @@ class Bus:
                 raise ConfigError(f"CA file {self._ca!r} for {url} does not exist")
         elif ca_file is not None:
             raise ConfigError(f"ca_file {ca_file!r} given for {url}: a CA file needs an mqtts:// URL")
-        self._client = self._new_client(client_id or _client_id(self.node))
+        self._client = self._new_client(client_id or _client_id(self.node), clean_session)
         # QoS 1/2 publishes wait in paho while the connection is down; paho's default is no bound
         self._client.max_queued_messages_set(max_queued)
         self._client.reconnect_delay_set(min_delay=reconnect_min, max_delay=reconnect_max)  # type: ignore[arg-type]
@@ -264,12 +269,12 @@ class Bus:
         self._client.on_refused = self._on_refused
         self._client.allowed_qos = self._allowed_qos
 
-    def _new_client(self, client_id: str) -> _GuardedClient:
+    def _new_client(self, client_id: str, clean_session: bool = True) -> _GuardedClient:
         """A paho client for this bus's URL (credentials, TLS), not yet connected."""
         client = _GuardedClient(
             callback_api_version=CallbackAPIVersion.VERSION2,
             client_id=client_id,
-            clean_session=True,
+            clean_session=clean_session,
             protocol=mqtt.MQTTv311,
         )
         if paho_log.isEnabledFor(logging.DEBUG):  # paho logs every packet: costly when nobody reads it

@@ -221,3 +221,4 @@ def test_close_with_the_broker_gone_gives_up_within_its_timeout(broker, dead_por
     bus.close(timeout=1.0)
     assert time.monotonic() - started < 10  # generous: 1 s for the goodbye, up to 1 s for paho's loop to end
     assert bus.closed
+

@@ -2,8 +2,10 @@
 
 Site A runs ferhal-broker with a bridge to site B's broker (ferhal-broker, or Debian's mosquitto).
 QoS 1 messages published at A while the inter-site link is down all reach B's subscriber once it is
-back (the bridge's queue); QoS 0 ones of that time may be lost (documented, counted only). The
-``in`` direction brings B's topics to A, and a ``both`` topic arrives once on each side (no loop).
+back (the bridge's queue); QoS 0 ones of that time may be lost (documented, counted only). QoS 1
+messages published at B meanwhile (an ``in`` topic) reach A too: B keeps them for the bridge's persistent
+session there. The ``in`` direction brings B's topics to A, and a ``both`` topic arrives once on each side
+(no loop).
 """
 
 from __future__ import annotations
@@ -132,11 +134,17 @@ def test_bridge_across_a_cut_link(site_b: str, tmp_path: Path) -> None:
 
         lab.link("site-b", up=False)  # the inter-site link is cut
         send(pub_a, *[f"lab/q1/{i} m{i} 1" for i in range(N_QOS1)], *[f"lab/q0/{i} z{i} 0" for i in range(N_QOS0)])
+        # and at site B, for the `in` direction: B keeps them for the bridge's persistent session there
+        send(pub_b, *[f"remote/q1/{i} r{i} 1" for i in range(N_QOS1)])
         time.sleep(CUT_S)
         assert not any(x.startswith("lab/q1/") for x in sub_b.lines), "a message crossed a cut link"
+        assert not any(x.startswith("remote/q1/") for x in sub_a.lines), "a message crossed a cut link"
         lab.link("site-b", up=True)
         want = {f"lab/q1/{i} m{i}" for i in range(N_QOS1)}
         sub_b.wait_for(lambda ls: want <= set(ls), 30, f"all {N_QOS1} QoS 1 messages at site B after the heal")
+        want_in = {f"remote/q1/{i} r{i}" for i in range(N_QOS1)}
+        sub_a.wait_for(lambda ls: want_in <= set(ls), 30,
+                       f"all {N_QOS1} QoS 1 messages published at site B during the outage, at site A")
         qos0 = sum(1 for x in sub_b.lines if x.startswith("lab/q0/"))
         print(f"site B {site_b}: {N_QOS1}/{N_QOS1} QoS 1 and {qos0}/{N_QOS0} QoS 0 messages of the outage arrived")
 
