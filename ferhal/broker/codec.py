@@ -11,12 +11,16 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 
 from ferhal.protocol.errors import ProtocolError
+from ferhal.protocol.limits import max_frame_bytes
 
 MAX_REMAINING_LENGTH = 268_435_455  # 4 bytes of 7 bits (spec 2.2.3)
 PROTOCOL_NAME = "MQTT"
 PROTOCOL_LEVEL = 4
 # Protocol name -> the level it is spoken at: MQTT 3.1.1, and MQTT 3.1 ("MQIsdp", level 3).
 PROTOCOLS = {"MQTT": 4, "MQIsdp": 3}
+#: the default packet limit: the largest PUBLISH the default pixel budget needs, a raw frame
+#: (docs/PROTOCOL.md §4) on a topic of up to 65,535 bytes, its length, a packet id and a 5-byte fixed header
+DEFAULT_MAX_PACKET = max_frame_bytes() + 5 + 2 + 65_535 + 2
 
 
 class MalformedPacket(ProtocolError):
@@ -470,7 +474,8 @@ def _decode_subscribe(r: _Reader) -> Subscribe:
 class StreamDecoder:
     """Split a byte stream into packets; refuses a packet over ``max_packet_size`` before buffering it."""
 
-    def __init__(self, max_packet_size: int = 16 * 1024 * 1024) -> None:
+    def __init__(self, max_packet_size: int | None = None) -> None:
+        max_packet_size = DEFAULT_MAX_PACKET if max_packet_size is None else max_packet_size
         self.max_packet_size = max_packet_size
         self._buf = bytearray()
 

@@ -10,6 +10,8 @@ from typing import Any
 
 from ferhal.errors import ConfigError
 
+from .codec import DEFAULT_MAX_PACKET
+
 
 @dataclass
 class AclRule:
@@ -27,7 +29,7 @@ class BrokerConfig:
     port: int = 1883
     plain: bool = True  # open the plain-TCP listener (false: TLS only)
     # limits
-    max_packet_size: int = 16 * 1024 * 1024
+    max_packet_size: int = DEFAULT_MAX_PACKET  # 24,069,640: a raw frame of the default 8 MP budget fits
     max_connections: int = 1024
     max_queued_messages: int = 1000
     max_inflight: int = 20
