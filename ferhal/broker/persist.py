@@ -33,6 +33,9 @@ CREATE TABLE IF NOT EXISTS msgs(id INTEGER PRIMARY KEY, client_id TEXT NOT NULL,
                                 pid INTEGER, state TEXT NOT NULL);
 CREATE INDEX IF NOT EXISTS msgs_by_client ON msgs(client_id, id);
 CREATE TABLE IF NOT EXISTS incoming(client_id TEXT NOT NULL, pid INTEGER NOT NULL, PRIMARY KEY(client_id, pid));
+CREATE TABLE IF NOT EXISTS wills(serial INTEGER PRIMARY KEY, client_id TEXT NOT NULL, username TEXT,
+                                 topic TEXT NOT NULL, payload BLOB NOT NULL, qos INTEGER NOT NULL,
+                                 retain INTEGER NOT NULL);
 """
 _DEL_SESSION = [
     "DELETE FROM sessions WHERE client_id=?",
@@ -137,6 +140,7 @@ class Store:
         except sqlite3.DatabaseError as exc:
             raise ConfigError(f"persistence store {self.path}: cannot open ({exc}); "
                               "move the file away to start empty") from exc
+        self._next_will = (self.db.execute("SELECT max(serial) FROM wills").fetchone()[0] or 0) + 1
         row = self.db.execute("SELECT max(id) FROM msgs").fetchone()
         self._next_id = (row[0] or 0) + 1
         self._ops: list[tuple[str, tuple[Any, ...]]] = []  # sessions, subs, incoming, retained: in order
@@ -167,7 +171,34 @@ class Store:
                 sessions[cid].incoming_qos2.add(pid)
         return retained, list(sessions.values())
 
+    def take_wills(self) -> list[tuple[str, str | None, str, bytes, int, bool]]:
+        """The wills of connections that were open when the last run ended without a clean stop (client id,
+        user name, topic, payload, qos, retain), forgotten at the next commit: they are published once."""
+        rows = self.db.execute("SELECT client_id, username, topic, payload, qos, retain FROM wills ORDER BY serial")
+        wills = [(c, u, t, bytes(p), q, bool(r)) for c, u, t, p, q, r in rows]
+        self._ops.append(("DELETE FROM wills", ()))
+        return wills
+
     # -- changes ---------------------------------------------------------------------------------
+
+    def put_will(self, client_id: str, username: str | None, topic: str, payload: bytes, qos: int,
+                 retain: bool) -> int:
+        """Remember a live connection's will (published on the next start if this run crashes); its serial."""
+        serial = self._next_will
+        self._next_will = serial + 1
+        self._ops.append(("INSERT OR REPLACE INTO wills VALUES (?, ?, ?, ?, ?, ?, ?)",
+                          (serial, client_id, username, topic, payload, qos, int(retain))))
+        self.urgent = True
+        return serial
+
+    def del_will(self, serial: int) -> None:
+        """The connection ended (its will published or discarded): forget it."""
+        self._ops.append(("DELETE FROM wills WHERE serial=?", (serial,)))
+        self.urgent = True  # a goodbye not yet written would become a false will after a crash
+
+    def del_wills(self) -> None:
+        """A clean stop: no connection ended abnormally, so no will is due at the next start."""
+        self._ops.append(("DELETE FROM wills", ()))
 
     @property
     def dirty(self) -> bool:

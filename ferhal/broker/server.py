@@ -101,6 +101,7 @@ class Connection(asyncio.Protocol):
         self.client_id: str | None = None
         self.username: str | None = None
         self.will: Message | None = None
+        self.will_serial = 0  # the will's row in the persistence store (0: not stored)
         self.keep_alive = 0.0
         self.last_rx = 0.0
         self.connected = False  # CONNECT accepted
@@ -208,6 +209,10 @@ class Connection(asyncio.Protocol):
             will, self.will = self.will, None
             log.debug("%s: publishing will on %s", self.client_id, will.topic)
             b.publish_will(will, self.username, self.client_id or "")
+        if self.will_serial and b.store is not None:
+            b.store.del_will(self.will_serial)
+            b._urgent()
+        self.will_serial = 0
         s = self.session
         self.session = None
         if s is not None and s.connection is self:
@@ -599,6 +604,10 @@ class Connection(asyncio.Protocol):
         self.username = c.username
         if c.will_topic is not None:
             self.will = Message(c.will_topic, c.will_payload, c.will_qos, c.will_retain)
+            if b.store is not None:  # a crash of this run must not swallow it (published at the next start)
+                self.will_serial = b.store.put_will(cid, c.username, c.will_topic, c.will_payload, c.will_qos,
+                                                    c.will_retain)
+                b._urgent()
         self.connected = True
         b.pending.pop(self, None)
         b.n_connected += 1
@@ -766,6 +775,7 @@ class Broker:
         if cfg.sys_interval > 0:
             self._sys_task = self.loop.create_task(self._sys_loop())
         if self.store is not None:
+            self._publish_stored_wills()
             self._commit_task = self.loop.create_task(self._commit_loop())
 
     async def stop(self) -> None:
@@ -777,11 +787,13 @@ class Broker:
             srv.close()
         for conn in list(self.connections):
             conn.will = None  # a broker shutdown is not the client's abnormal end
+            conn.will_serial = 0
             if conn.transport is not None:
                 conn.transport.abort()
         for srv in self.servers:
             await srv.wait_closed()
         if self.store is not None:
+            self.store.del_wills()
             self.store.close()
             self.store = None
 
@@ -811,6 +823,18 @@ class Broker:
             self.sessions[st.client_id] = s
         log.info("persistence (%s) %s: %d retained message(s), %d session(s), %d QoS 1/2 message(s)",
                  self.config.persistence, self.store.path, len(retained), len(stored), queued)
+
+    def _publish_stored_wills(self) -> None:
+        """Publish the wills of the connections the last run's crash cut (MQTT 3.1.1 §3.1.2.5: closed without
+        DISCONNECT), once, so a client that died meanwhile does not stay "online" from a restored retained message."""
+        assert self.store is not None
+        wills = self.store.take_wills()
+        for client_id, username, topic, payload, qos, retain in wills:
+            self.publish_will(Message(topic, payload, qos, retain), username, client_id)
+        if wills:
+            log.info("published %d will(s) of connections the last run did not close (it ended without a "
+                     "clean stop)", len(wills))
+            self.store.commit()  # once: a crash right after this start must not publish them again
 
     def track(self, s: Session, d: Delivery) -> None:
         """Record a QoS 1/2 delivery owed to a stored session."""
