@@ -6,20 +6,31 @@ the last N = 6 categories if it occurs at least 3 times, else Neutral; docs/HARD
 when the smoothed category changes, *decides*: the decision is a mirrored result, received by
 every other instance. Each instance then publishes the decision to its own output topics
 (retained, so a driver that restarts shows the current expression at once).
+
+The decision is retained on the mirror topic and also re-published every ``repeat`` seconds (like
+the node status heartbeat): on a broker whose retained message does not reach every subscriber
+(a RabbitMQ cluster keeps it on the node that received it), an instance that starts later still
+learns the current decision within one period. Receiving instances emit a decision once, not
+again for each repetition.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import Counter
 from typing import Any
 
+from ferhal.errors import ConfigError
 from ferhal.protocol import Expression, ExpressionMessage, next_seq
 
 from .mirror import Mirror, mirrored
 
 log = logging.getLogger(__name__)
+
+#: seconds between re-publications of the current decision (0: never; docs/DESIGN.md, RabbitMQ)
+REPEAT_S = 5.0
 
 
 class ExpressionManager:
@@ -37,6 +48,7 @@ class ExpressionManager:
         fallback: Expression | str = Expression.NEUTRAL,
         publisher: str | None = None,
         namespace: str = "ferhal/mirror/manager",
+        repeat: float = REPEAT_S,
     ) -> None:
         from ferhal.fer.smoothing import ModeFilter
 
@@ -48,6 +60,12 @@ class ExpressionManager:
         self.filter = ModeFilter(window, min_count, Expression.parse(fallback))
         self._current: Expression | None = None
         self._seq = 0
+        if not 0 <= repeat < float("inf"):
+            raise ConfigError(f"manager repeat {repeat!r} must be a number of seconds >= 0 (0: never)")
+        self.repeat = float(repeat)
+        self._last: ExpressionMessage | None = None  # the publisher's current decision, re-published
+        self._next_repeat = 0.0
+        self._emitted: tuple[object, ...] | None = None  # a receiver's last emitted decision, not emitted twice
         self.stats: Counter[str] = Counter()
         #: set once this instance is subscribed (to the input, or to the mirrored decisions)
         self.ready = threading.Event()
@@ -91,6 +109,7 @@ class ExpressionManager:
             try:
                 while not stop.is_set():
                     item = stream.get(timeout=0.25)
+                    self._repeat_due()
                     if item is None:
                         continue
                     _topic, msg = item
@@ -99,6 +118,7 @@ class ExpressionManager:
                         continue
                     decision = self.decide(msg)
                     if decision is not None:
+                        self._last, self._next_repeat = decision, time.monotonic() + self.repeat
                         self.emit(decision)
             finally:
                 stream.close()
@@ -107,6 +127,19 @@ class ExpressionManager:
             self.ready.set()
             while not stop.is_set():
                 decision = self.decide(timeout=0.25)  # type: ignore[call-arg]  # receiving: no argument
-                if decision is not None:
-                    self.emit(decision)
+                if decision is None:
+                    continue
+                key = (decision.source, decision.seq, decision.category, decision.stamp)
+                if key == self._emitted:  # a repetition of what this instance already emitted
+                    self.stats["repeats_seen"] += 1
+                    continue
+                self._emitted = key
+                self.emit(decision)
         self.mirror.close()
+
+    def _repeat_due(self) -> None:
+        """On the publisher: re-publish the current decision (retained) when a repeat period has passed."""
+        if self.repeat and self._last is not None and time.monotonic() >= self._next_repeat:
+            self.mirror.publish("decide", self._last, retain=True)
+            self._next_repeat = time.monotonic() + self.repeat
+            self.stats["repeated"] += 1

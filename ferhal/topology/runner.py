@@ -383,7 +383,7 @@ class NodeRunner:
             mgr = ExpressionManager(
                 self.bus, self.node.name, input=comp["input"], outputs=comp["outputs"], window=comp["window"],
                 min_count=comp["min_count"], fallback=comp["fallback"], publisher=comp["publisher"] or None,
-                namespace=f"ferhal/mirror/{self.topology.name}",
+                namespace=f"ferhal/mirror/{self.topology.name}", repeat=comp["repeat"],
             )
             if not mgr.computes:
                 mgr.mirror.listen("decide")

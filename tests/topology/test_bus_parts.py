@@ -117,6 +117,54 @@ def test_manager_smooths_and_mirrors(broker, closing, wait_for) -> None:
             t.join(timeout=5)
 
 
+def test_manager_repeats_its_decision_for_a_receiver_the_retained_one_missed(broker, closing, wait_for) -> None:
+    """RabbitMQ keeps a retained message on the node that received it: a receiver on another node gets none.
+
+    Emulated here by clearing the retained decision before the receiver starts; the publisher's
+    repetition (``repeat``) brings the receiver the current decision, emitted once however often repeated.
+    """
+    bus_a = closing(ferhal.connect(broker.url, node="pc-a"))
+    seen: list[ExpressionMessage] = []
+    watch = closing(ferhal.connect(broker.url))
+    watch.subscribe("ferhal/expressions/icub", lambda t, m: seen.append(m))
+    stop = threading.Event()
+    pub = ExpressionManager(bus_a, "pc-a", outputs=[], publisher="pc-a", namespace="test/r", repeat=0.2)
+    threads = [threading.Thread(target=pub.run, args=(stop,))]
+    threads[0].start()
+    try:
+        assert pub.ready.wait(10)
+        for i in range(3):  # neutral (the fallback, 1 of 3), then happy from the third
+            bus_a.publish("ferhal/expressions/esr9", ExpressionMessage(category=Expression.HAPPY, source="esr9",
+                                                                     seq=i, stamp=2000 + i))
+        wait_for(lambda: pub.stats["emitted"] == 2, what="the publisher's two decisions")
+        bus_a.publish("test/r/decide", b"", qos=1, retain=True)  # no retained decision for late receivers
+        assert bus_a.flush(5)
+        bus_i = closing(ferhal.connect(broker.url, node="pc-icub"))
+        sub = ExpressionManager(bus_i, "pc-icub", outputs=["ferhal/expressions/icub"], publisher="pc-a",
+                                namespace="test/r", repeat=0.2)
+        threads.append(threading.Thread(target=sub.run, args=(stop,)))
+        threads[1].start()
+        wait_for(lambda: len(seen) >= 1, what="the late receiver to emit the current decision")
+        assert seen[0].category == Expression.HAPPY and seen[0].stamp == 2002 and seen[0].source == "pc-a"
+        wait_for(lambda: sub.stats["repeats_seen"] >= 3, what="three more repetitions at the receiver")
+        assert len(seen) == 1 and sub.stats["emitted"] == 1  # repetitions are not emitted again
+        assert pub.stats["repeated"] >= 3 and pub.stats["emitted"] == 2
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=5)
+
+
+def test_manager_repeat_must_be_finite_and_not_negative() -> None:
+    import pytest
+
+    from ferhal.errors import ConfigError
+
+    for bad in (-1.0, float("inf"), float("nan")):
+        with pytest.raises(ConfigError, match="repeat"):
+            ExpressionManager(object(), "pc-a", repeat=bad)
+
+
 def test_transform_frame_raw_inputs_and_refused_targets() -> None:
     import pytest
 
