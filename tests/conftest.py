@@ -36,7 +36,7 @@ SKIP_ALLOW: list[tuple[str, str, str]] = [
     (r"tests/system/test_multihost\.py::test_broker_sigkilled_keeps_retained_with_persistence",
      r"ferhal-broker has no --persistence yet",
      "the broker issue (12) adds persistence; the test runs by itself once ferhal-broker has --persistence"),
-    (r"tests/system/test_(multihost|keepalive)\.py::",
+    (r"tests/system/test_(multihost|keepalive|rabbitmq)\.py::",
      r"multi-host tests: (network namespaces need root|this machine forbids network namespaces|the ip command)",
      "namespaces need root and a kernel that allows them; CI runs as root (issue 13)"),
 ]

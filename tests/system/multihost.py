@@ -86,14 +86,17 @@ class LabRun:
     """The five machines running the lab example; the test process plays the iCub's face board."""
 
     def __init__(self, lab: Lab, folder: Path, scenes: dict[str, Path], host_of: dict[str, str] | None = None,
-                 on_change: Any = None) -> None:
+                 on_change: Any = None, brokers: dict[str, str] | None = None, own_broker: bool = True) -> None:
         self.lab = lab
         #: which namespace each machine's processes run in (the bench's one-host peer puts them all in one)
         self.host_of = host_of or {}
+        #: the broker URL each host's nodes use (default BROKER); ``own_broker=False``: pc-a runs no broker
+        self.brokers = brokers or {}
+        self.own_broker = own_broker
         self.folder = folder
         self.topology = folder / "lab.toml"
-        broker = BROKER_SECTION
-        if BROKER_PERSISTS:  # DECISIONS: [persistence] mode = "sync" writes retained messages through
+        broker = BROKER_SECTION if own_broker else ""
+        if BROKER_PERSISTS and own_broker:  # DECISIONS: [persistence] mode = "sync" writes retained messages through
             (folder / "broker.toml").write_text(f'[persistence]\npath = "{folder / "broker-data"}"\nmode = "sync"\n')
             broker += f'config = "{folder / "broker.toml"}"\n'
         self.topology.write_text(EXAMPLE.read_text() + broker)
@@ -116,8 +119,8 @@ class LabRun:
         shutil.copy(self.scenes[face], tmp)
         os.replace(tmp, self.webcam / "scene.png")
 
-    def sets(self) -> list[str]:
-        values = {"broker": BROKER, "cam_source": self.cam_source, "webcam": str(self.webcam),
+    def sets(self, host: str = "pc-a") -> list[str]:
+        values = {"broker": self.brokers.get(host, BROKER), "cam_source": self.cam_source, "webcam": str(self.webcam),
                   "pepper_camera": str(self.pepper_cam), "icub_port": str(self.folder / "ttyICUB"),
                   "pepper_url": f"tcp://127.0.0.1:{NAOQI_PORT}"}
         return [a for k, v in values.items() for a in ("--set", f"{k}={v}")]
@@ -130,17 +133,23 @@ class LabRun:
 
     def start_node(self, node: str) -> None:
         self._spawn(node, node, [sys.executable, "-m", "ferhal.cli", "run", str(self.topology), "--node", node,
-                                 *self.sets()])
+                                 *self.sets(node)])
 
     def start(self) -> None:
         self._spawn("naoqi", "pc-pepper", [sys.executable, "-m", "ferhal.firmware_mocks.cli", "pepper",
                                            f"--port={NAOQI_PORT}", "-v"])
         self.start_node("pc-a")
-        poll(self.broker_up, 30, "the broker on pc-a", step=0.3)
-        self._spawn("obs", "obs", [sys.executable, "-m", "ferhal.echo", f"--broker={BROKER}", "--json",
-                                   "ferhal/status/#", "ferhal/expressions/#"])
+        if self.own_broker:
+            poll(self.broker_up, 30, "the broker on pc-a", step=0.3)
+        self.watch("obs", self.brokers.get("obs", BROKER))
         for node in NODES[1:]:
             self.start_node(node)
+
+    def watch(self, key: str, url: str) -> Observer:
+        """Start a ``ferhal-echo --json`` of statuses and expressions on host ``obs``, connected to ``url``."""
+        self._spawn(key, "obs", [sys.executable, "-m", "ferhal.echo", f"--broker={url}", "--json",
+                                 "ferhal/status/#", "ferhal/expressions/#"])
+        return self.obs if key == "obs" else Observer(self.folder / f"{key}.log")
 
     def broker_up(self) -> bool:
         """True once the broker on pc-a accepts connections (seen from ``obs``)."""
@@ -168,10 +177,10 @@ class LabRun:
             pytest.fail("no broker process runs on pc-a")
         return default
 
-    def retained(self, topic: str) -> dict[str, Any] | None:
-        """What a new subscriber on ``obs`` gets for ``topic`` at once (the retained message), or None."""
+    def retained(self, topic: str, url: str | None = None) -> dict[str, Any] | None:
+        """What a new subscriber on ``obs`` (to ``url``) gets for ``topic`` at once (the retained message), or None."""
         try:
-            argv = [sys.executable, "-m", "ferhal.echo", f"--broker={BROKER}", "--json", "--count=1", topic]
+            argv = [sys.executable, "-m", "ferhal.echo", f"--broker={url or BROKER}", "--json", "--count=1", topic]
             r = subprocess.run(self.lab.cmd(self.host_of.get("obs", "obs"), argv),
                                capture_output=True, text=True, timeout=15)
         except subprocess.TimeoutExpired:  # nothing retained: echo waits for live traffic
@@ -186,10 +195,10 @@ class LabRun:
         text = (self.folder / "naoqi.log").read_text(errors="replace")
         return text.count(f"fadeRGB('FaceLeds', {colour}, ")
 
-    def statuses(self) -> dict[str, dict[str, Any]]:
-        """The last status of every node the observer saw."""
+    def statuses(self, obs: Observer | None = None) -> dict[str, dict[str, Any]]:
+        """The last status of every node the observer (default ``obs``) saw."""
         out: dict[str, dict[str, Any]] = {}
-        for m in self.obs.read():
+        for m in (obs or self.obs).read():
             if m.get("topic", "").startswith("ferhal/status/"):
                 out[m["topic"][len("ferhal/status/"):]] = m
         return out

@@ -234,3 +234,69 @@ class Cluster:
             node.stop()
         for node in self.nodes:
             node.remove_hosts()
+
+
+def probe(a: str, b: str, wait: float = 1.5) -> dict[str, object]:
+    """What differs from ferhal-broker, measured with MQTT clients on nodes ``a`` and ``b`` (addresses).
+
+    Run inside a namespace host (``python rabbitmq.py A B`` prints it as JSON). Each "nothing
+    arrived" answer has a positive control in the same dictionary (the exact-topic retained on ``a``,
+    the live message across nodes).
+    """
+    import paho.mqtt.client as mqtt
+
+    clients: list[mqtt.Client] = []
+
+    def client(host: str) -> tuple[mqtt.Client, list[tuple[str, bytes, bool, int]]]:
+        c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"fhprobe{len(clients)}",
+                        protocol=mqtt.MQTTv311)
+        got: list[tuple[str, bytes, bool, int]] = []
+        c.on_message = lambda _c, _u, m: got.append((m.topic, m.payload, bool(m.retain), m.qos))
+        c.connect(host, MQTT_PORT, keepalive=10)
+        c.loop_start()
+        clients.append(c)
+        return c, got
+
+    def received(host: str, filters: list[tuple[str, int]], until: int = 1) -> list[tuple[str, bytes, bool, int]]:
+        c, got = client(host)
+        c.subscribe(filters)
+        deadline = time.monotonic() + wait
+        while len(got) < until and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return got
+
+    try:
+        pub, _ = client(a)
+        pub.publish("fhprobe/ret/one", b"r", qos=1, retain=True).wait_for_publish(10)
+        out: dict[str, object] = {
+            "retained_exact_same_node": bool(received(a, [("fhprobe/ret/one", 1)])),
+            "retained_wildcard_same_node": bool(received(a, [("fhprobe/ret/+", 1)])),
+            "retained_exact_other_node": bool(received(b, [("fhprobe/ret/one", 1)])),
+        }
+        live, got = client(b)
+        live.subscribe([("fhprobe/live/#", 2)])
+        time.sleep(0.5)  # the subscription reaches the other node
+        pub.publish("fhprobe/live/q2", b"2", qos=2).wait_for_publish(10)
+        pub.publish("fhprobe/live/a.b", b".", qos=1).wait_for_publish(10)
+        pub.publish("fhprobe/live/a*b", b"*", qos=1).wait_for_publish(10)
+        deadline = time.monotonic() + 5
+        while len(got) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        by_payload = {p: (t, q) for t, p, _r, q in got}
+        out["live_across_nodes"] = b"2" in by_payload
+        out["qos2_delivered_as"] = by_payload.get(b"2", ("", None))[1]
+        out["topic_with_dot_arrives_as"] = by_payload.get(b".", (None,))[0]
+        out["topic_with_star_arrives_as"] = by_payload.get(b"*", (None,))[0]
+        out["sys_topics"] = bool(received(a, [("$SYS/#", 0)]))
+        pub.publish("fhprobe/ret/one", b"", qos=1, retain=True).wait_for_publish(10)  # leave nothing retained
+        return out
+    finally:
+        for c in clients:
+            c.disconnect()
+            c.loop_stop()
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(probe(sys.argv[1], sys.argv[2])))
