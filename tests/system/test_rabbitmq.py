@@ -155,6 +155,10 @@ def test_sigkilled_node_is_offline_on_both_sides(rabbit: Rabbit) -> None:
             poll(lambda u=url, n=node: (run.statuses(rabbit.obs[u]).get(n) or {}).get("state") == OFFLINE, 20,
                  f"{node} offline (its will) as seen on {url}")
     assert run.dead() == ["s-1 (exit -9)"]
+    # a `ferhal status` started now: the dead node's retained will does not reach a wildcard subscription
+    states = _status(rabbit, A)
+    assert "s-1" not in states and "s-1-fer1" not in states, states
+    assert states.get("pc-a") == "online" and states.get("pc-icub-driver1") == "online", states
     run.start_node("s-1")
     _switch(rabbit, "neutral")
     assert run.dead() == []
