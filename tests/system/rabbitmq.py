@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from netns import Lab
+from netns import Lab, kill_ns_processes
 
 SERVER = Path("/usr/lib/rabbitmq/bin/rabbitmq-server")
 CTL = Path("/usr/lib/rabbitmq/bin/rabbitmqctl")
@@ -176,7 +176,8 @@ class RabbitNode:
         return "\n".join(out)
 
     def stop(self) -> None:
-        """SIGTERM, then SIGKILL the whole process group (the server script, beam, epmd started by it)."""
+        """SIGTERM, then SIGKILL the process group (the server script, beam), then whatever is left in the
+        host's namespace (epmd daemonizes into its own session; only this node runs there)."""
         if self.proc is None:
             return
         for sig, wait in ((signal.SIGTERM, 20), (signal.SIGKILL, 10)):
@@ -194,6 +195,7 @@ class RabbitNode:
                 except ProcessLookupError:
                     pass
             break
+        kill_ns_processes(self.lab.ns(self.host))
         self.proc = None
 
     def remove_hosts(self) -> None:
