@@ -31,9 +31,6 @@ BROKER = "mqtt://10.77.0.1:1883"
 NAOQI_PORT = 9559
 #: the broker on pc-a's address: the only addition to the example (which leaves the broker to the site)
 BROKER_SECTION = '\n[[nodes.pc-a.broker]]\nhost = "10.77.0.1"\nport = 1883\n'
-#: whether ferhal-broker can persist retained messages yet (the broker issue adds --persistence / [persistence])
-BROKER_PERSISTS = "--persistence" in subprocess.run([sys.executable, "-m", "ferhal.broker.cli", "--help"],
-                                                    capture_output=True, text=True, timeout=30).stdout
 #: face-board mouth codes (docs/HARDWARE.md §2, the default mapping): happy and neutral
 HAPPY_MOUTH, NEUTRAL_MOUTH = 0x0B, 0x08
 #: the offline status state, as ferhal-echo --json names it (docs/PROTOCOL.md: state 0)
@@ -96,7 +93,7 @@ class LabRun:
         self.folder = folder
         self.topology = folder / "lab.toml"
         broker = BROKER_SECTION if own_broker else ""
-        if BROKER_PERSISTS and own_broker:  # DECISIONS: [persistence] mode = "sync" writes retained messages through
+        if own_broker:  # DECISIONS: [persistence] mode = "sync" writes retained messages through
             (folder / "broker.toml").write_text(f'[persistence]\npath = "{folder / "broker-data"}"\nmode = "sync"\n')
             broker += f'config = "{folder / "broker.toml"}"\n'
         self.topology.write_text(EXAMPLE.read_text() + broker)

@@ -13,7 +13,7 @@ import time
 from collections.abc import Iterator
 
 import pytest
-from multihost import BROKER_PERSISTS, EXAMPLE, HAPPY_MOUTH, HOSTS, NEUTRAL_MOUTH, NODES, OFFLINE, LabRun, poll
+from multihost import EXAMPLE, HAPPY_MOUTH, HOSTS, NEUTRAL_MOUTH, NODES, OFFLINE, LabRun, poll
 from netns import Lab, can_make_namespaces, sweep_stale
 
 #: Pepper's FaceLeds colours (docs/HARDWARE.md §3, the default palette): happy green, neutral white
@@ -156,8 +156,6 @@ def test_broker_sigkilled_and_restarted(lab: LabRun) -> None:
     _online_truthfully(lab)
 
 
-@pytest.mark.skipif(not BROKER_PERSISTS, reason="ferhal-broker has no --persistence yet (the broker issue, 12): "
-                    "retained messages cannot survive a SIGKILL")
 def test_broker_sigkilled_keeps_retained_with_persistence(lab: LabRun) -> None:
     """With ``[persistence] mode = "sync"``: nothing retained is lost; a robot that restarts after it shows the face."""
     _switch(lab, "happy")
