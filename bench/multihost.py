@@ -164,6 +164,18 @@ class StatusPoll:
                 return float(r["t"])
         return None
 
+    def first_answer(self, since: float) -> float | None:
+        """Wall-clock time of the first read after ``since`` that the broker answered (it accepts again), or None."""
+        for r in self.reads():
+            if r["t"] >= since and "states" in r:
+                return float(r["t"])
+        return None
+
+    def saw_offline(self, since: float, until: float, nodes: tuple[str, ...] = NODES) -> bool:
+        """Whether a read between ``since`` and ``until`` found one of ``nodes`` offline (a restored will)."""
+        return any(since <= r["t"] < until and OFFLINE in {(r.get("states") or {}).get(n) for n in nodes}
+                   for r in self.reads())
+
     def stop(self) -> None:
         self.proc.terminate()
         try:
@@ -177,9 +189,15 @@ def _current_face(run: LabRun) -> str:
     return MOUTH.get(run.icub.state.mouth, "neutral")
 
 
-def _broker_recovery(run: LabRun, reps: int) -> tuple[list[float], list[float]]:
-    """pc-a SIGKILLed, the face changed while it is down, started again: -> iCub current, -> all statuses online."""
-    face_s, online_s = [], []
+def _broker_recovery(run: LabRun, reps: int) -> tuple[list[float], list[float], list[float], int, int]:
+    """pc-a SIGKILLed, the face changed while it is down, started again: -> iCub current, -> all statuses online.
+
+    Also counts the repetitions where the iCub still showed the old face at the restart (it must: no frame is
+    routed to the model without pc-a) and those where a read after the restart found a node offline (the wills
+    the broker stored for the connections its crash cut, published on its start: a positive control that the
+    "online" read is the nodes' new status, not the one restored from before the crash).
+    """
+    face_s, online_s, up_s, stale_face, wills = [], [], [], 0, 0
     statuses = StatusPoll(run, seconds=reps * 240 + 60)
     try:
         for _ in range(reps):
@@ -188,15 +206,19 @@ def _broker_recovery(run: LabRun, reps: int) -> tuple[list[float], list[float]]:
             run.kill_host("pc-a")
             run.show(OTHER[before])  # the face changes while the broker is down
             time.sleep(1.0)
+            stale_face += run.icub.state.mouth == FACE_MOUTH[before]
             t0 = time.time()
             run.start_node("pc-a")
             face_s.append(poll(lambda b=before: run.icub.state.mouth == FACE_MOUTH[OTHER[b]], 120,
                                "the iCub current after the broker restart", 0.01))
             poll(lambda t=t0: statuses.all_online(t) is not None, 60, "every node's retained status online", 0.1)
-            online_s.append((statuses.all_online(t0) or t0) - t0)
+            online = statuses.all_online(t0) or t0
+            online_s.append(online - t0)
+            up_s.append((statuses.first_answer(t0) or online) - t0)
+            wills += statuses.saw_offline(t0, online)
     finally:
         statuses.stop()
-    return face_s, online_s
+    return face_s, online_s, up_s, stale_face, wills
 
 
 def _fer_recovery(run: LabRun, reps: int, hold: float) -> tuple[list[float], list[float], list[float], int]:
@@ -237,9 +259,10 @@ def _fer_recovery(run: LabRun, reps: int, hold: float) -> tuple[list[float], lis
     return node_s, fer_s, back_s, moved
 
 
-def _camera_switch(run: LabRun, reps: int) -> list[float]:
-    """The camera hosts and pc-a restarted with the other ``cam_source``; pc-a's start -> the iCub shows its face."""
-    out = []
+def _camera_switch(run: LabRun, reps: int) -> tuple[list[float], list[float]]:
+    """The camera hosts and pc-a restarted with the other ``cam_source``: pc-a's start -> the iCub shows the new
+    camera's face, and -> the broker accepting (seen from ``obs``; the camera hosts are started then)."""
+    out, up = [], []
     for _ in range(reps):
         run.show(CAMERA_FACE["webcam"])  # the webcam sees a happy face again when it becomes the camera
         poll(lambda: run.icub.state.mouth == FACE_MOUTH[CAMERA_FACE[run.cam_source]], 60,
@@ -250,13 +273,13 @@ def _camera_switch(run: LabRun, reps: int) -> list[float]:
             run.procs[node].wait(timeout=30)
         start = time.monotonic()
         run.start_node("pc-a")
-        poll(run.broker_up, 30, "the broker on pc-a", step=0.1)
+        up.append(poll(run.broker_up, 30, "the broker on pc-a", step=0.1))
         run.start_node("pc-webcam")
         run.start_node("pc-pepper")
         poll(lambda: run.icub.state.mouth == FACE_MOUTH[CAMERA_FACE[run.cam_source]], 120,
              f"the iCub to show what the {run.cam_source} camera sees", 0.01)
         out.append(time.monotonic() - start)
-    return out
+    return out, up
 
 
 def _p(values: list[float], what: str, unit: str = "s") -> str:
@@ -334,9 +357,12 @@ def _fault(run: LabRun, fault: str, reps: int, hold: float) -> list[str]:
     if fault == "reboot":
         return [_p(_reboot_recovery(run, reps), "pc-icub rebooted -> iCub current face after start")]
     if fault == "broker":
-        face, online = _broker_recovery(run, reps)
-        return [_p(face, "broker host SIGKILLed, face changed meanwhile -> iCub current face after its start"),
-                _p(online, "broker host SIGKILLed -> every node's retained status online after its start")]
+        face, online, up, stale_face, wills = _broker_recovery(run, reps)
+        return [_p(up, "broker host SIGKILLed -> its restarted broker answers a subscriber (after its start)"),
+                _p(face, "broker host SIGKILLed, face changed meanwhile -> iCub current face after its start"),
+                _p(online, "broker host SIGKILLed -> every node's retained status online after its start"),
+                f"broker host down: the iCub kept the old face until the restart in {stale_face} of {reps}; a read"
+                f" after the restart saw a node offline (its stored will) in {wills} of {reps}"]
     if fault == "fer":
         node, fer, back, moved = _fer_recovery(run, reps, hold)
         return [_p(node, "FER host SIGKILLed -> ferhal/status/s-1 offline (its will)"),
@@ -344,8 +370,10 @@ def _fault(run: LabRun, fault: str, reps: int, hold: float) -> list[str]:
                 f"FER host down, camera showing another face for {hold:g} s: a robot changed face in {moved}"
                 f" of {reps} repetitions (the smoothing rules: none, the last decided face stays)",
                 _p(back, "FER host started again -> iCub current face")]
-    return [_p(_camera_switch(run, reps), "cam_source switched (pc-a, pc-webcam, pc-pepper restarted) -> iCub "
-               "shows the new camera's face after pc-a's start")]
+    face, up = _camera_switch(run, reps)
+    return [_p(up, "cam_source switched: pc-a restarted -> its broker accepts (the camera hosts start then)"),
+            _p(face, "cam_source switched (pc-a, pc-webcam, pc-pepper restarted) -> iCub shows the new camera's"
+               " face after pc-a's start")]
 
 
 if __name__ == "__main__":
