@@ -157,10 +157,12 @@ class StatusPoll:
         return out
 
     def all_online(self, since: float, nodes: tuple[str, ...] = NODES) -> float | None:
-        """Wall-clock time of the first read after ``since`` with every one of ``nodes`` online, or None."""
+        """Wall-clock time of the first read after ``since`` with every one of ``nodes`` online in a status stamped
+        after ``since`` (so not the one restored from before the crash), or None."""
         for r in self.reads():
             states = r.get("states")
-            if r["t"] >= since and states is not None and all(states.get(n) == "online" for n in nodes):
+            if r["t"] >= since and states is not None and all(
+                    (states.get(n) or [None])[0] == "online" and states[n][1] >= since * 1e6 for n in nodes):
                 return float(r["t"])
         return None
 
@@ -173,7 +175,7 @@ class StatusPoll:
 
     def saw_offline(self, since: float, until: float, nodes: tuple[str, ...] = NODES) -> bool:
         """Whether a read between ``since`` and ``until`` found one of ``nodes`` offline (a restored will)."""
-        return any(since <= r["t"] < until and OFFLINE in {(r.get("states") or {}).get(n) for n in nodes}
+        return any(since <= r["t"] < until and OFFLINE in {((r.get("states") or {}).get(n) or [None])[0] for n in nodes}
                    for r in self.reads())
 
     def stop(self) -> None:

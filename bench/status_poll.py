@@ -3,8 +3,8 @@
 A fresh subscriber gets what the broker holds now (as ``ferhal status`` shows it), not what a long-lived
 subscriber happened to hear, so the bench can time "every node online again" after a broker restart
 without a watcher's own reconnect delay in the figure. One JSON line per read: ``t`` (wall clock, s,
-when the broker acknowledged the subscription), ``states`` (node -> offline/online/fault), or ``error``
-when the broker could not be reached. Bounded by ``--reads`` and ``--seconds``.
+when the broker acknowledged the subscription), ``states`` (node -> [offline/online/fault, the status's
+``stamp`` in µs]), or ``error`` when the broker could not be reached. Bounded by ``--reads`` and ``--seconds``.
 Run: ``python bench/status_poll.py --broker mqtt://10.77.0.1:1883 [--listen 0.2]``.
 """
 
@@ -24,7 +24,7 @@ PREFIX = "ferhal/status/"
 
 def read_once(url: str, listen: float) -> dict[str, object]:
     """One fresh connection: the retained statuses it is sent within ``listen`` s of the SUBACK."""
-    states: dict[str, str] = {}
+    states: dict[str, list[object]] = {}
     lock = threading.Lock()
 
     def on_status(topic: str, payload: bytes, retained: bool) -> None:
@@ -36,7 +36,7 @@ def read_once(url: str, listen: float) -> dict[str, object]:
             return
         if isinstance(msg, StatusMessage):
             with lock:
-                states[topic[len(PREFIX):]] = msg.state.name.lower()
+                states[topic[len(PREFIX):]] = [msg.state.name.lower(), msg.stamp]
 
     try:
         bus = connect(url, timeout=1.0, heartbeat=None)
