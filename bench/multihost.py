@@ -11,8 +11,9 @@ picks some; all by default):
 - ``reboot``: pc-icub's processes all SIGKILLed, the face changed, ``ferhal run`` started again -> the
   iCub current.
 - ``broker``: pc-a (the broker host, with persistence) SIGKILLed, the face changed while it is down;
-  its ``ferhal run --node pc-a`` start -> the iCub current, and -> every node's retained status online
-  again (read over fresh connections by bench/status_poll.py on host ``obs``, as ``ferhal status`` would).
+  its ``ferhal run --node pc-a`` start -> its broker answering, -> the iCub current, and -> every node's
+  retained status online again in a status stamped after the restart (read over fresh connections by
+  bench/status_poll.py on host ``obs``, as ``ferhal status`` would).
 - ``fer``: s-1 (the FER host) SIGKILLed; the kill -> its status offline via its will (s-1 and its
   ``s-1-fer1``, as the observer hears them); the robots must keep the last decided face (no model output
   reaches the smoothing filter) while the camera shows another for ``--hold`` s; then s-1's start -> the
@@ -196,8 +197,8 @@ def _broker_recovery(run: LabRun, reps: int) -> tuple[list[float], list[float], 
 
     Also counts the repetitions where the iCub still showed the old face at the restart (it must: no frame is
     routed to the model without pc-a) and those where a read after the restart found a node offline (the wills
-    the broker stored for the connections its crash cut, published on its start: a positive control that the
-    "online" read is the nodes' new status, not the one restored from before the crash).
+    the broker stored for the connections its crash cut, published on its start). "Online" counts only statuses
+    stamped after the restart, so a status restored from before the crash never does.
     """
     face_s, online_s, up_s, stale_face, wills = [], [], [], 0, 0
     statuses = StatusPoll(run, seconds=reps * 240 + 60)
