@@ -93,18 +93,19 @@ def test_bad_input_is_counted_reported_as_fault_and_the_next_frame_works(board, 
 
 
 def test_a_random_stream_neither_hangs_nor_resets_the_board(board, uart_of) -> None:
-    """Bounded: at most 3 s and 512 KiB of random bytes, then a good frame must still work."""
+    """Bounded: at most 3 s and 128 KiB of random bytes, then a good frame must still work (the emulated board
+    took ~15 KiB/s of garbage on a loaded two-core machine: 512 KiB had not drained within 20 s in one CI run)."""
     uart = uart_of(board)
     st0, before = uart.probe()
     rnd = random.Random(17)
     sent, deadline = 0, time.monotonic() + 3.0
-    while sent < 512 * 1024 and time.monotonic() < deadline:
+    while sent < 128 * 1024 and time.monotonic() < deadline:
         chunk = rnd.randbytes(4096)
         uart.write(chunk)
         sent += len(chunk)
         uart.poll(0)  # keep reading, so the board's replies never back up
     uart.write(b"\x00")  # the stream stopped mid-frame: end it, as a sender starting again does
-    st, after = uart.probe(timeout=20)
+    st, after = uart.probe(timeout=60)
     assert sent >= 16 * 1024
     assert after.bad > before.bad  # it saw the garbage as bad frames ...
     assert after.shown >= before.shown + 1  # ... and did not start again from zero
