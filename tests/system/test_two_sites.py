@@ -157,9 +157,18 @@ def test_bridge_across_a_cut_link(site_b: str, tmp_path: Path) -> None:
         time.sleep(2.0)  # a loop would have copied it back and forth many times by now
         assert sub_a.lines.count("shared/y once") == 1 and sub_b.lines.count("shared/y once") == 1
         assert all(p.poll() is None for p in procs), [p.args for p in procs if p.poll() is not None]
+        broker_a = procs[1]  # ferhal-broker with the bridge: a clean stop closes both of the bridge's connections
+        broker_a.terminate()
+        assert broker_a.wait(timeout=15) == 0, (tmp_path / "broker-a.log").read_text()[-1500:]
+        assert "Traceback" not in (tmp_path / "broker-a.log").read_text()
     finally:
-        for p in procs:
+        for p in procs:  # SIGTERM first: the processes say goodbye (and save their coverage data)
             if p.poll() is None:
+                p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(timeout=5)
         for f in sorted(tmp_path.glob("broker-*.log")):
