@@ -245,8 +245,9 @@ class PepperLeds(Driver):
         link.signal_link = session.disconnected.connect(
             link.hand(lambda reason, link=link: self._on_disconnected(link, str(reason)))
         )
-        if not session.isConnected():  # went away between connect and the signal hook
-            self._on_disconnected(link, "disconnected while connecting")
+        if not session.isConnected():  # went away before the signal was hooked: no signal will come
+            link.close()
+            raise DriverError(f"cannot connect to NAOqi at {self.url}: disconnected while connecting")
         return link
 
     def _issue(self, link: _Link, calls: list[LedCall]) -> None:
@@ -382,10 +383,7 @@ class PepperLeds(Driver):
             try:
                 link = self._connect()
             except Exception as exc:  # FerhalError, or a robot answering nonsense: keep retrying
-                self._count("connect_failures")
-                with self._state_lock:  # the status changed once, at the loss: not once per attempt
-                    if not self._closed.is_set() and self._status[0] != FAULT:
-                        self._status = (FAULT, clip(f"{exc}; retrying every {self._backoff[1]:g} s"))
+                self._count("connect_failures")  # the status changed once, at the loss: not per attempt
                 log.debug("reconnect to %s failed: %s; retrying in %.1f s", self.url, exc, delay)
                 self._closed.wait(delay)
                 delay = min(delay * 2, self._backoff[1])
