@@ -66,8 +66,6 @@ def _int(data: bytes, pos: int) -> tuple[int, int]:
 
 
 def _unpack_list(data: bytes, pos: int, depth: int) -> tuple[list, int]:
-    if depth > 8:
-        raise WireError("too deep")
     tag, pos = _int(data, pos)
     if not tag & T_LIST:
         raise WireError(f"bottle starts with tag {tag}")
@@ -75,6 +73,8 @@ def _unpack_list(data: bytes, pos: int, depth: int) -> tuple[list, int]:
 
 
 def _body(data: bytes, pos: int, sub: int, depth: int) -> tuple[list, int]:
+    if depth > 8:  # checked per nested list: a hostile sender's deep nesting is refused, not a RecursionError
+        raise WireError("too deep")
     count, pos = _int(data, pos)
     if count < 0 or count * 4 > len(data) - pos + 4 * (count == 0):
         raise WireError(f"bad count {count}")
@@ -134,7 +134,7 @@ def parse_text(line: str) -> list:
                 raise WireError("unbalanced )")
             inner = stack.pop()
             stack[-1].append(inner)
-        elif word is not None:
+        else:  # the token's only other alternative: a bare word
             try:
                 stack[-1].append(int(word))
             except ValueError:
