@@ -26,11 +26,11 @@ import time
 from pathlib import Path
 
 import paho.mqtt.client as mqtt
-from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, encode
 from paho.mqtt.enums import CallbackAPIVersion
 
 import ferhal
 from ferhal import Expression
+from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, encode
 
 JPEG = b"\xff\xd8\xff\xe0" + os.urandom(20_000)  # a 320x240 JPEG's size; content does not matter here
 

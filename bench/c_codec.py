@@ -17,9 +17,8 @@ import timeit
 from importlib.resources import files
 from pathlib import Path
 
-from ferhal.protocol import Deframer, Encoding, ExpressionMessage, FrameMessage, decode, encode, frame
-
 from ferhal import Expression
+from ferhal.protocol import Deframer, Encoding, ExpressionMessage, FrameMessage, decode, encode, frame
 
 C_DIR = Path(str(files("ferhal.protocol") / "c"))
 FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]

@@ -23,12 +23,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from ferhal.protocol import Encoding, FrameMessage, encode, now_us
 
 from ferhal.fer import DetectorConfig, Recognizer
 from ferhal.fer.descriptor import load_descriptor
 from ferhal.fer.esr9_export import BASE_LAYERS, BRANCH_LAYERS, build_esr9, expected_shapes
 from ferhal.fer.node import FerNode
+from ferhal.protocol import Encoding, FrameMessage, encode, now_us
 
 TARGETS = {(320, 240): 30.0, (640, 480): 24.0}
 

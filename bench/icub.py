@@ -18,10 +18,10 @@ import time
 from pathlib import Path
 
 import serial
-from ferhal.drivers.icub_face_serial import IcubFaceDriver, LineSettings
-from ferhal.firmware_mocks.icub_face import IcubFaceMock
 
 from ferhal import Expression
+from ferhal.drivers.icub_face_serial import IcubFaceDriver, LineSettings
+from ferhal.firmware_mocks.icub_face import IcubFaceMock
 
 
 def pct(values: list[float], q: float) -> float:

@@ -17,10 +17,10 @@ import tty
 import uuid
 
 import serial
-from ferhal.protocol import Deframer, ExpressionMessage, encode, frame
-from ferhal.protocol.can import CanConfig, CanLink
 
 from ferhal import Expression
+from ferhal.protocol import Deframer, ExpressionMessage, encode, frame
+from ferhal.protocol.can import CanConfig, CanLink
 
 BAUD = 115200
 CAN_BITRATE = 500_000

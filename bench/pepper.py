@@ -14,9 +14,8 @@ import argparse
 import statistics
 import time
 
-from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
-
 import ferhal
+from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
 
 COLOURS = {ferhal.Expression.HAPPY: 0x00FF00, ferhal.Expression.SAD: 0x0000FF}
 

@@ -16,9 +16,9 @@ from typing import Any
 
 import cv2
 import numpy as np
-from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, decode, encode
 
 from ferhal import Expression
+from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, decode, encode
 
 try:
     from wrapyfi.utils.serialization_encoders import JsonDecodeHook, JsonEncoder

@@ -12,6 +12,7 @@ import re
 import socket
 import struct
 from pathlib import Path
+from typing import Any
 
 T_INT, T_VOCAB, T_FLOAT, T_STRING, T_BLOB, T_LIST, T_INT64 = 1, 9, 10, 4, 12, 256, 17
 LIMIT = 1 << 20
@@ -78,8 +79,9 @@ def _body(data: bytes, pos: int, sub: int, depth: int) -> tuple[list, int]:
     count, pos = _int(data, pos)
     if count < 0 or count * 4 > len(data) - pos + 4 * (count == 0):
         raise WireError(f"bad count {count}")
-    out = []
+    out: list[Any] = []
     for _ in range(count):
+        item: Any
         tag = sub
         if not sub:
             tag, pos = _int(data, pos)

@@ -6,9 +6,8 @@ believed to show (``shown``), so the shell can send deltas, full refreshes and r
 
 from __future__ import annotations
 
-from ferhal.protocol.categories import Expression
-
 from ferhal.errors import ConfigError
+from ferhal.protocol.categories import Expression
 
 from .commands import PARTS, Command, order
 from .emotions import EmotionTable

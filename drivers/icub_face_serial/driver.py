@@ -17,12 +17,12 @@ from pathlib import Path
 from typing import Any
 
 import serial
-from ferhal.protocol import State
-from ferhal.protocol.categories import Expression
 
 from ferhal.bus.status import clip, describe
 from ferhal.drivers import Driver
 from ferhal.errors import ConfigError, DriverError
+from ferhal.protocol import State
+from ferhal.protocol.categories import Expression
 from ferhal.shown import Shown
 
 from .commands import Command, order

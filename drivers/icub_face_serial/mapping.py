@@ -8,9 +8,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from ferhal.protocol.categories import Expression
-
 from ferhal.errors import ConfigError
+from ferhal.protocol.categories import Expression
 
 from .commands import PARTS, parse_command
 

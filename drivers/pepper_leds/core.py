@@ -7,9 +7,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from ferhal.protocol.categories import Expression
-
 from ferhal.errors import ConfigError
+from ferhal.protocol.categories import Expression
 
 from .palette import Palette
 

@@ -9,9 +9,8 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from ferhal.protocol.categories import Expression
-
 from ferhal.errors import ConfigError
+from ferhal.protocol.categories import Expression
 
 #: the package data file holding docs/HARDWARE.md's palette
 DEFAULT_PALETTE_RESOURCE = "palette.toml"

@@ -20,7 +20,7 @@ def _palette(value: Palette | Mapping[str, Any] | str | Path | None) -> Palette:
     if isinstance(value, Palette):
         return value
     if isinstance(value, Mapping):
-        return Palette.from_mapping(value)
+        return Palette.from_mapping(value)  # type: ignore[arg-type]  # a Palette was returned above
     if isinstance(value, str | Path):
         return Palette.from_file(value)
     raise ConfigError(f"palette: {value!r} is not a palette: pass a TOML file path, a mapping or a Palette")

@@ -13,7 +13,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Generator
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +49,7 @@ def parse_size(text: str) -> tuple[int, int] | None:
     return w, h
 
 
-def _images(paths: list[Path], loop: bool, repeat: int = 1) -> Iterator[np.ndarray]:
+def _images(paths: list[Path], loop: bool, repeat: int = 1) -> Generator[np.ndarray, None, None]:
     import cv2
 
     while True:
@@ -70,7 +70,7 @@ def _images(paths: list[Path], loop: bool, repeat: int = 1) -> Iterator[np.ndarr
             return
 
 
-def _capture(spec: str | int, loop: bool) -> Iterator[np.ndarray]:
+def _capture(spec: str | int, loop: bool) -> Generator[np.ndarray, None, None]:
     import cv2
 
     cap = cv2.VideoCapture(spec)
@@ -79,7 +79,7 @@ def _capture(spec: str | int, loop: bool) -> Iterator[np.ndarray]:
     return _read(cap, loop and isinstance(spec, str) and Path(spec).is_file())
 
 
-def _read(cap, loop: bool) -> Iterator[np.ndarray]:  # noqa: ANN001 - cv2.VideoCapture
+def _read(cap, loop: bool) -> Generator[np.ndarray, None, None]:  # noqa: ANN001 - cv2.VideoCapture
     import cv2
 
     try:
@@ -102,7 +102,7 @@ def is_image_source(spec: str) -> bool:
     return not spec.isdigit() and (path.is_dir() or path.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def open_source(spec: str, loop: bool = False, repeat: int = 1) -> Iterator[np.ndarray]:
+def open_source(spec: str, loop: bool = False, repeat: int = 1) -> Generator[np.ndarray, None, None]:
     """BGR images from ``spec``: a webcam index (``0``), an image, a folder of images, a video or a URL.
 
     ``repeat``: how many frames each image of an image file or folder is sent for (``--hold`` × fps).

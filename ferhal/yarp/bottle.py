@@ -92,17 +92,17 @@ def _payload(tag: int, value: object, out: bytearray, depth: int) -> None:
     elif tag == INT64:
         out += _I64.pack(value)  # type: ignore[arg-type]
     elif tag == VOCAB32:
-        out += _I32.pack(value.to_int())  # type: ignore[union-attr]
+        out += _I32.pack(value.to_int())  # type: ignore[attr-defined]
     elif tag == FLOAT64:
         out += _F64.pack(value)  # type: ignore[arg-type]
     elif tag == STRING:
         try:
-            data = value.encode("utf-8")  # type: ignore[union-attr]
+            data = value.encode("utf-8")  # type: ignore[attr-defined]
         except UnicodeEncodeError:
             raise BottleError(f"string {value!r} cannot be sent: it is not valid Unicode (a lone surrogate)") from None
         out += _I32.pack(len(data)) + data
     elif tag == BLOB:
-        out += _I32.pack(len(value)) + bytes(value)  # type: ignore[arg-type]
+        out += _I32.pack(len(value)) + bytes(value)  # type: ignore[arg-type, call-overload]
     else:
         _list(value, out, depth + 1)  # type: ignore[arg-type]
 

@@ -24,7 +24,7 @@ _BY_NAME = {v: k for k, v in NAMES.items()}
 def to_bottle(msg: ExpressionMessage) -> list[Item]:
     """The bridge bottle for ``msg``."""
     confidence = 1.0 if msg.confidence is None else float(msg.confidence)
-    scores = [float(s) for s in msg.scores] if msg.scores is not None else \
+    scores: list[Item] = [float(s) for s in msg.scores] if msg.scores is not None else \
         [1.0 if e == msg.category else 0.0 for e in Expression]
     return [NAMES[msg.category], confidence, scores]
 

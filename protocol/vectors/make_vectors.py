@@ -172,7 +172,7 @@ def with_keys(base: dict, keys: object, value: object = 0) -> dict:
 
 def bomb() -> str:
     """Issue 18's message: 683 pairs nested under key 32 and 339 unknown top-level keys."""
-    pairs = [(0, 1), (1, 7), (2, 0), (3, "esr9"), (10, 1)]
+    pairs: list[tuple[object, object]] = [(0, 1), (1, 7), (2, 0), (3, "esr9"), (10, 1)]
     nested = "b902ab" + "".join(cbor2.dumps(k).hex() + "00" for k in range(683))
     rest = "".join(cbor2.dumps(k).hex() + "00" for k in range(1000, 1339))
     return ("b9%04x" % (len(pairs) + 1 + 339) + enc_raw(pairs)[2:] + "1820" + nested + rest)
