@@ -189,9 +189,9 @@ def _layers(config: dict[str, Any]) -> tuple[list[tuple[str, dict, list[str]]], 
     out: list[tuple[str, dict, list[str]]] = []
     if cls == "Sequential":
         prev = None
-        first = layers[0]["config"]
-        shp = first.get("batch_input_shape")
-        if shp:
+        first = layers[0]
+        shp = first["config"].get("batch_input_shape")
+        if shp and first["class_name"] != "InputLayer":  # an explicit InputLayer is the input itself
             out.append(("InputLayer", {"name": "input_1", "batch_input_shape": shp}, []))
             prev = "input_1"
         for layer in layers:
