@@ -20,13 +20,6 @@ DEFAULT_TOPICS = ["ferhal/#"]
 _UNITS = {"": 1, "B": 1, "K": 1 << 10, "KB": 1 << 10, "M": 1 << 20, "MB": 1 << 20, "G": 1 << 30, "GB": 1 << 30}
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse that exits 2 with one line (the convention for usage errors)."""
-
-    def error(self, message: str) -> Any:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: {message}\n")
-
-
 def parse_size(text: str) -> int:
     """``1GB``, ``512M``, ``4096``: bytes (binary units)."""
     t = text.strip().upper()
@@ -52,7 +45,8 @@ def _stop_on_signals(stop: threading.Event) -> None:
 # --------------------------------------------------------------------------- record
 
 def record_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="ferhal record", description="Record bus messages to an MCAP file (Ctrl-C stops and closes it).")
+    p = argparse.ArgumentParser(
+        prog="ferhal record", description="Record bus messages to an MCAP file (Ctrl-C stops and closes it).")
     p.add_argument("topics", nargs="*", metavar="TOPIC",
                    help="MQTT topic filters to record (default ferhal/#; add '$SYS/#' for the broker's own)")
     p.add_argument("-o", "--output", metavar="FILE", help="the MCAP file to write (required unless --recover)")
@@ -177,7 +171,8 @@ def _recover(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- replay
 
 def replay_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="ferhal replay", description="Publish a recorded session again, with its original timing.")
+    p = argparse.ArgumentParser(
+        prog="ferhal replay", description="Publish a recorded session again, with its original timing.")
     p.add_argument("file", metavar="FILE", help="the MCAP file")
     p.add_argument("--broker", default=None, metavar="URL", help="broker URL (default mqtt://127.0.0.1:1883)")
     p.add_argument("--rate", type=float, default=1.0, help="speed factor: 2.0 twice as fast (default 1.0)")
@@ -252,7 +247,8 @@ def replay_main(argv: list[str]) -> int:
 # --------------------------------------------------------------------------- info
 
 def info_main(argv: list[str]) -> int:
-    p = _Parser(prog="ferhal info", description="Say what a recorded session holds.")
+    p = argparse.ArgumentParser(
+        prog="ferhal info", description="Say what a recorded session holds.")
     p.add_argument("file", metavar="FILE", help="the MCAP file")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table (default off)")
     args = finish(p).parse_args(argv)
@@ -273,7 +269,8 @@ def info_main(argv: list[str]) -> int:
 # --------------------------------------------------------------------------- report
 
 def report_main(argv: list[str]) -> int:
-    p = _Parser(prog="ferhal report", description="Draw a session: expression timelines, latency, fps (PNG + HTML).")
+    p = argparse.ArgumentParser(
+        prog="ferhal report", description="Draw a session: expression timelines, latency, fps (PNG + HTML).")
     p.add_argument("file", metavar="FILE", help="the MCAP file")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the pictures and index.html")
     args = finish(p).parse_args(argv)
