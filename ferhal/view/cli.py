@@ -62,10 +62,7 @@ def load_users(path: str | None) -> dict[str, Any] | None:
         return None
     from ferhal.broker.auth import load_password_file
 
-    try:
-        return load_password_file(path)
-    except OSError as exc:
-        raise ConfigError(f"--users {path}: cannot read it: {exc.strerror or exc}") from None
+    return load_password_file(path)  # ConfigError naming the file when it cannot be read
 
 
 def _missing_extra() -> str | None:
