@@ -215,3 +215,17 @@ def test_messages_past_the_byte_bound_are_dropped_counted_and_noted_in_the_file(
     session, entries = read_session(tmp_path / "s.mcap")
     assert [(e.topic, e.data) for e in entries] == [("ferhal/test/a", b"x" * 60)]
     assert session.metadata["ferhal.recorder"] == {"dropped": "1", "dropped:ferhal/test/b": "1"}
+
+
+@pytest.mark.parametrize("broker", ["ferhal"], indirect=True)
+def test_a_background_recording_whose_disk_fails_says_so_when_stopped(broker, tmp_path: Path, wait_for) -> None:
+    import paho.mqtt.publish as publish
+
+    bg = BackgroundRecording(broker.url, tmp_path / "session.mcap").start()
+    try:
+        bg.recorder.writer = _FailingWriter(tmp_path / "session.mcap", errno.EACCES)  # type: ignore[assignment]
+        publish.single("ferhal/test/x", b"abc", hostname="127.0.0.1", port=broker.port)
+        wait_for(lambda: bg.error is not None, timeout=20, what="the recording thread's error")
+    finally:
+        line = bg.stop()
+    assert line == f"recording failed: cannot write {tmp_path / 'session.mcap'}: Permission denied"
