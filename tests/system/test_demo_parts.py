@@ -3,6 +3,7 @@ docs/HARDWARE.md §2, eye colours of §3), its verdict on a run that did not do 
 
 from __future__ import annotations
 
+import argparse
 import socket
 import sys
 from dataclasses import dataclass
@@ -284,3 +285,47 @@ def test_broker_thread_refuses_a_port_in_use_with_exit_2(tmp_path: Path) -> None
     assert exc.value.code == 2
     assert str(exc.value) == (f"broker: --port {port}: 127.0.0.1:{port} is already in use; "
                               f"choose another port, or 0 for any free one")
+
+
+# ----------------------------------------------------------------------------- --record
+
+class _StoppableBroker:
+    def __init__(self) -> None:
+        self.stopped = 0
+
+    def stop(self) -> None:
+        self.stopped += 1
+
+
+def test_record_off_starts_nothing(tmp_path: Path) -> None:
+    b = _StoppableBroker()
+    assert demo._start_recording(argparse.Namespace(record=False), 1, tmp_path, b) is None
+    assert b.stopped == 0
+
+
+def test_record_without_a_broker_to_record_fails_and_stops_the_demo_broker(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # bound, not listening: nothing accepts there
+        b = _StoppableBroker()
+        with pytest.raises(demo.DemoFailed) as exc:
+            demo._start_recording(argparse.Namespace(record=True), port, tmp_path, b)
+    assert str(exc.value).startswith(f"--record: cannot reach the broker at mqtt://127.0.0.1:{port}")
+    assert exc.value.code == 1 and b.stopped == 1
+
+
+def test_record_without_the_record_extra_says_what_to_install(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    class NoMcap:  # as if the package were not installed
+        @staticmethod
+        def find_spec(fullname: str, *args: object) -> None:
+            if fullname == "mcap":
+                raise ModuleNotFoundError("No module named 'mcap'", name="mcap")
+
+    for name in [m for m in sys.modules if m.startswith(("ferhal.record", "mcap"))]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setattr(sys, "meta_path", [NoMcap, *sys.meta_path])
+    b = _StoppableBroker()
+    with pytest.raises(demo.DemoFailed) as exc:
+        demo._start_recording(argparse.Namespace(record=True), 1, tmp_path, b)
+    assert str(exc.value) == "--record needs the record extra (mcap is missing): pip install 'ferhal[record]'"
+    assert exc.value.code == 2 and b.stopped == 1
