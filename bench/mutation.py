@@ -45,6 +45,8 @@ MODULES: dict[str, tuple[str, list[str]]] = {
     "fer.ensemble": ("ferhal/fer/ensemble.py", ["fer/test_rules.py", "fer/test_maths_strong.py"]),
     "fer.scaling": ("ferhal/fer/scaling.py", ["fer/test_rules.py", "fer/test_maths_strong.py"]),
     "broker.topics": ("ferhal/broker/topics.py", ["broker/test_topics.py"]),
+    "broker.sessions": ("ferhal/broker/sessions.py", ["broker/test_sessions.py"]),
+    "broker.codec": ("ferhal/broker/codec.py", ["broker/test_codec.py", "broker/test_codec_strong.py"]),
 }
 
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,

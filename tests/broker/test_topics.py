@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ferhal.broker.codec import MalformedPacket
-from ferhal.broker.topics import covers, filter_error, matches, validate_topic_name
+from ferhal.broker.topics import covers, filter_error, has_wildcard, is_valid_filter, matches, validate_topic_name
 
 
 @pytest.mark.parametrize(
@@ -66,10 +66,45 @@ def test_invalid_topic_names(topic: str) -> None:
         ("$SYS/#", "$SYS/broker/+", True),
         ("a/+/c", "a/b/c", True),
         ("a/+/c", "a/b", False),
+        # '$' topics (spec 4.7.2): a leading wildcard never reaches them, in an ACL as in matching
+        ("+/broker", "$SYS/broker", False),
+        ("#", "$SYS/x", False),
+        ("+/#", "$SYS/x", False),
+        ("$SYS/#", "$SYS/broker/x", True),
+        ("$SYS/+", "$SYS/broker", True),
+        ("#", "a/b", True),  # positive controls: the '$' rule must not refuse ordinary filters
+        ("+/broker", "x/broker", True),
+        ("+", "a", True),
+        ("a/b", "a/c", False),  # a literal level must equal the filter's
+        ("a/b", "a/b", True),
+        ("a/b", "a/b/c", False),
+        ("a/b/c", "a/b", False),
+        ("a/+", "a/b/#", False),  # '#' in the filter reaches below what '+' covers
+        ("a/#", "a", True),  # 'a/#' matches the parent 'a' (spec 4.7.1.2)
     ],
 )
 def test_covers(pattern: str, flt: str, expected: bool) -> None:
     assert covers(pattern, flt) is expected
+
+
+@pytest.mark.parametrize(
+    ("flt", "valid", "wildcard"),
+    [
+        ("a/b", True, False),
+        ("a/+", True, True),
+        ("a/#", True, True),
+        ("#", True, True),
+        ("+", True, True),
+        ("a/#/b", False, True),
+        ("a+", False, True),
+        ("", False, False),
+        ("$SYS/broker", True, False),
+    ],
+)
+def test_is_valid_filter_and_has_wildcard(flt: str, valid: bool, wildcard: bool) -> None:
+    """Spec 4.7.1: '+' and '#' are the only wildcards; each must fill a whole level ('#' the last one)."""
+    assert is_valid_filter(flt) is valid
+    assert has_wildcard(flt) is wildcard
 
 
 _level = st.sampled_from(["a", "b", "", "$x", "sport"])
