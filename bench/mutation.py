@@ -46,7 +46,7 @@ MODULES: dict[str, tuple[str, list[str]]] = {
     "fer.scaling": ("ferhal/fer/scaling.py", ["fer/test_rules.py", "fer/test_maths_strong.py"]),
     "broker.topics": ("ferhal/broker/topics.py", ["broker/test_topics.py"]),
     "broker.sessions": ("ferhal/broker/sessions.py", ["broker/test_sessions.py"]),
-    "broker.codec": ("ferhal/broker/codec.py", ["broker/test_codec.py", "broker/test_codec_strong.py"]),
+    "broker.codec": ("ferhal/broker/codec.py", ["broker/test_codec_strong.py", "broker/test_codec.py"]),
 }
 
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
@@ -182,8 +182,10 @@ def _import_name(rel: str) -> str:
     raise ValueError(rel)
 
 
-def run_module(name: str, copy_root: Path, deadline: float) -> dict:
-    """Run every mutant of module ``name`` until ``deadline`` (time.monotonic); return the tally."""
+def run_module(name: str, copy_root: Path, deadline: float, progress: bool = False) -> dict:
+    """Run every mutant of module ``name`` until ``deadline`` (time.monotonic); return the tally.
+
+    With ``progress``, each mutant's verdict is printed to stderr as soon as it is known."""
     rel, tests = MODULES[name]
     tests = [t for t in tests if (copy_root / "tests" / t).exists()]
     target = copy_root / rel
@@ -210,13 +212,16 @@ def run_module(name: str, copy_root: Path, deadline: float) -> dict:
                 tally["not_run"] += 1
                 continue
             target.write_text(m.source, encoding="utf-8")
-            passed, _ = _run_tests(copy_root, tests, timeout=max(30.0, 5 * base_time))
+            passed, took = _run_tests(copy_root, tests, timeout=max(30.0, 5 * base_time))
             if not passed:
                 tally["killed"] += 1
             elif m.key in equivalent:
                 tally["equivalent"].append(f"{m.key}  ({equivalent[m.key]})")
             else:
                 tally["survived"].append(m.key)
+            if progress:
+                verdict = "killed" if not passed else "equivalent" if m.key in equivalent else "SURVIVED"
+                print(f"  {name} line {m.key}: {verdict} ({took:.1f} s)", file=sys.stderr, flush=True)
     finally:
         target.write_text(original, encoding="utf-8")
     return tally
@@ -229,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--module", action="append", choices=sorted(MODULES),
                     help="a module to mutate (repeatable; default: all, the budget shared in order)")
     ap.add_argument("--json", help="also write the tallies to this file (default: none)")
+    ap.add_argument("--progress", action="store_true", help="print each mutant's verdict to stderr as it is known")
     args = ap.parse_args(argv)
     chosen = args.module or list(MODULES)
     start = time.monotonic()
@@ -238,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         _copy_tree(copy_root)
         for i, name in enumerate(chosen):
             share = (args.budget - (time.monotonic() - start)) / (len(chosen) - i)
-            t = run_module(name, copy_root, time.monotonic() + max(share, 0.0))
+            t = run_module(name, copy_root, time.monotonic() + max(share, 0.0), args.progress)
             results.append(t)
             tested = t["killed"] + len(t["survived"])
             score = 100.0 * t["killed"] / tested if tested else 0.0
