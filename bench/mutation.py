@@ -182,10 +182,12 @@ def _import_name(rel: str) -> str:
     raise ValueError(rel)
 
 
-def run_module(name: str, copy_root: Path, deadline: float, progress: bool = False) -> dict:
+def run_module(name: str, copy_root: Path, deadline: float, progress: bool = False,
+               only: set[str] | None = None) -> dict:
     """Run every mutant of module ``name`` until ``deadline`` (time.monotonic); return the tally.
 
-    With ``progress``, each mutant's verdict is printed to stderr as soon as it is known."""
+    With ``progress``, each mutant's verdict is printed to stderr as soon as it is known; with ``only``, just the
+    mutants whose "LINE: WHAT" labels it holds are run (to re-check the survivors of an earlier run)."""
     rel, tests = MODULES[name]
     tests = [t for t in tests if (copy_root / "tests" / t).exists()]
     target = copy_root / rel
@@ -204,7 +206,7 @@ def run_module(name: str, copy_root: Path, deadline: float, progress: bool = Fal
     equivalent = _equivalents().get(name, {})
     tally: dict = {"module": name, "tests": tests, "baseline_s": round(base_time, 1), "killed": 0, "survived": [],
                    "equivalent": [], "not_run": 0, "total": 0}
-    all_mutants = list(mutants(original))
+    all_mutants = [m for m in mutants(original) if only is None or m.key in only]
     tally["total"] = len(all_mutants)
     try:
         for m in all_mutants:
@@ -234,6 +236,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--module", action="append", choices=sorted(MODULES),
                     help="a module to mutate (repeatable; default: all, the budget shared in order)")
     ap.add_argument("--json", help="also write the tallies to this file (default: none)")
+    ap.add_argument("--only", action="append", metavar="'LINE: WHAT'",
+                    help="run only this mutant (its label as printed, repeatable; default: every mutant)")
     ap.add_argument("--progress", action="store_true", help="print each mutant's verdict to stderr as it is known")
     args = ap.parse_args(argv)
     chosen = args.module or list(MODULES)
@@ -244,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
         _copy_tree(copy_root)
         for i, name in enumerate(chosen):
             share = (args.budget - (time.monotonic() - start)) / (len(chosen) - i)
-            t = run_module(name, copy_root, time.monotonic() + max(share, 0.0), args.progress)
+            t = run_module(name, copy_root, time.monotonic() + max(share, 0.0), args.progress,
+                           set(args.only) if args.only else None)
             results.append(t)
             tested = t["killed"] + len(t["survived"])
             score = 100.0 * t["killed"] / tested if tested else 0.0

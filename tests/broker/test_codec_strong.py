@@ -138,6 +138,14 @@ def test_mqtt31_reserved_bit_is_not_an_error_but_in_311_it_is() -> None:
         decode_body(0x10, b"\x00\x04MQTT\x04\x03\x00\x3c\x00\x01c")
 
 
+def test_mqtt31_bit_0_is_no_flag_at_all() -> None:
+    """MQTT 3.1 leaves connect-flags bit 0 unused: it must not read as clean session, will, retain or credentials."""
+    c = decode_body(0x10, b"\x00\x06MQIsdp\x03\x01\x00\x3c\x00\x01c")
+    assert c == codec.Connect(client_id="c", clean_session=False, keep_alive=60, protocol_name="MQIsdp",
+                              protocol_level=3)
+    assert (c.will_topic, c.will_qos, c.will_retain, c.username, c.password) == (None, 0, False, None, None)
+
+
 def test_a_wrong_level_returns_the_name_and_level_only() -> None:
     """The caller answers CONNACK 0x01 (spec 3.1.2.2); the rest, whatever it holds, is not parsed."""
     c = decode_body(0x10, b"\x00\x04MQTT\x03\xff\xff")
