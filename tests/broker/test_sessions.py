@@ -308,3 +308,18 @@ def test_cache_is_bounded_by_client_entries() -> None:
     assert idx.match("t/0") is first and len(idx._cache) == 5000
     idx.match("t/5000")  # 20 entries more than the bound: the cache starts again
     assert len(idx._cache) == 1 and idx.match("t/0") is not first
+
+
+def test_first_sends_are_not_duplicates() -> None:
+    """MQTT-3.3.1-1/2: DUP is 0 on a first delivery attempt; the server's first send passes no ``dup``."""
+    s = Session("c", True)
+    assert s.publish_packet(Delivery(Message("a/b", b"hi", 1), 1), 10) == b"\x32\x09" + _Q
+
+
+def test_per_message_records_take_no_stray_attributes() -> None:
+    """Delivery and Inflight are slotted (one per queued message, 1000 per client): a misspelt field is an error."""
+    d = _d("x", 1)
+    with pytest.raises(AttributeError):
+        d.sate = "publish"  # type: ignore[attr-defined]
+    with pytest.raises(AttributeError):
+        Inflight(d, "publish").stat = "pubrel"  # type: ignore[attr-defined]
