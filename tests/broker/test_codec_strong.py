@@ -280,3 +280,16 @@ def test_encoder_refusals_name_the_field() -> None:
     with pytest.raises(MalformedPacket, match=r"U\+0000"):
         codec.check_utf8(b"a\x00", "x")
     assert codec.check_utf8("ü".encode(), "x") == "ü"
+
+
+@pytest.mark.parametrize(
+    "packet",
+    [codec.Connect(), codec.Connack(), codec.Publish("a"), codec.Puback(1), codec.Pubrec(1), codec.Pubrel(1),
+     codec.Pubcomp(1), codec.Subscribe(1), codec.Suback(1), codec.Unsubscribe(1), codec.Unsuback(1), codec.Pingreq(),
+     codec.Pingresp(), codec.Disconnect()],
+    ids=lambda p: type(p).__name__,
+)
+def test_packets_take_no_stray_attributes(packet: codec.Packet) -> None:
+    """The packet classes are slotted (one object per packet on the broker's hot path): a misspelt field errs."""
+    with pytest.raises(AttributeError):
+        packet.paket_id = 1  # type: ignore[union-attr]
