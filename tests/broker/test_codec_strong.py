@@ -45,7 +45,9 @@ def test_packet_defaults() -> None:
     p = codec.Publish("t")
     assert (p.payload, p.qos, p.retain, p.dup, p.packet_id) == (b"", 0, False, False, None)
     assert encode(codec.Connack()) == b"\x20\x02\x00\x00"
-    assert StreamDecoder().max_packet_size == 16777216  # README: max_packet_size = 16777216
+    # README: max_packet_size = 24069640: a raw 8,000,000-pixel frame (3 bytes a pixel + 4096, docs/PROTOCOL.md §4)
+    # on a 65,535-byte topic with its 2-byte length, a packet id and a 5-byte fixed header
+    assert StreamDecoder().max_packet_size == 24069640 == 3 * 8_000_000 + 4096 + 65535 + 2 + 2 + 5
 
 
 # --------------------------------------------------------------------------- literal encodings
@@ -239,13 +241,13 @@ def test_a_packet_of_exactly_max_packet_size_passes_one_byte_more_is_refused() -
         StreamDecoder(max_packet_size=7).feed(data)
 
 
-def test_the_default_limit_is_16_mib_from_the_header_alone() -> None:
-    """README: max_packet_size = 16777216, refused from the fixed header before the body is buffered."""
+def test_the_default_limit_is_a_whole_default_frame_from_the_header_alone() -> None:
+    """README: max_packet_size = 24069640, refused from the fixed header before the body is buffered."""
     ok = StreamDecoder()
-    assert ok.feed(b"\x30\xfb\xff\xff\x07") == []  # 5 + 16777211 = 16777216 bytes: waits for the body
+    assert ok.feed(b"\x30\x83\x8c\xbd\x0b") == []  # 5 + 24069635 = 24069640 bytes: waits for the body
     assert ok.buffered == 5
-    with pytest.raises(MalformedPacket, match="16777217 bytes is over the limit 16777216"):
-        StreamDecoder().feed(b"\x30\xfc\xff\xff\x07")
+    with pytest.raises(MalformedPacket, match="24069641 bytes is over the limit 24069640"):
+        StreamDecoder().feed(b"\x30\x84\x8c\xbd\x0b")
 
 
 def test_stream_decoder_keeps_only_the_unfinished_tail() -> None:
