@@ -329,8 +329,7 @@ class IcubFaceMock:
                 self._host_open = True
             self._ingest(data, time.perf_counter())
             return
-        if self._fresh is None:
-            return
+        assert self._fresh is not None  # set by plug(), before the reader starts
         try:
             termios.tcsetattr(master, termios.TCSANOW, self._fresh)
         except termios.error as exc:
