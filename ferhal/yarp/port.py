@@ -159,15 +159,17 @@ class Connection:
         return YarpError(f"YARP port {self.name}: connection lost during {what} ({exc})")
 
     def _exact(self, sock: socket.socket, n: int) -> bytes:
-        """Exactly ``n`` bytes, read in large chunks (bytes past a message wait in ``_buf`` for the next read)."""
+        """Exactly ``n`` bytes, read in large chunks (bytes past a message wait in ``_buf`` for the next read).
+
+        The buffer stays below ``n`` + one chunk: it only grows while it holds fewer than ``n`` bytes,
+        and every ``n`` asked for is bounded (a bottle's length by MAX_BOTTLE_BYTES, an ack's by MAX_ACK_BYTES).
+        """
         buf = self._buf
         while len(buf) < n:
             chunk = sock.recv(65536)
             if not chunk:
                 raise ConnectionResetError(f"port closed the connection after {len(buf)} of {n} bytes")
             buf += chunk
-            if len(buf) > MAX_BOTTLE_BYTES + carrier.MAX_ACK_BYTES:
-                raise carrier.CarrierError(f"more than {len(buf)} unread bytes from the port")
         out = bytes(buf[:n])
         del buf[:n]
         return out
