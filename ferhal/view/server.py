@@ -71,6 +71,7 @@ class ViewServer:
         self._pending = threading.Event()
         self._cmd_seq = 0
         self._good_basic: set[bytes] = set()
+        self._closing = False  # set on shutdown: open event streams end instead of holding the exit
         state.on_change = self._changed
 
     # -- waking the writers from the bus thread (one scheduled callback at a time, whatever the rate)
@@ -99,7 +100,14 @@ class ViewServer:
         app.router.add_get("/events", self._events)
         app.router.add_post("/command", self._command)
         app.on_startup.append(self._startup)
+        app.on_shutdown.append(self._end_streams)
         return app
+
+    async def _end_streams(self, app: web.Application) -> None:
+        """End every open event stream, so shutdown does not wait out aiohttp's 60 s for them."""
+        self._closing = True
+        for ev in self._wake:
+            ev.set()
 
     async def _startup(self, app: web.Application) -> None:
         self._loop = asyncio.get_running_loop()
@@ -187,6 +195,8 @@ class ViewServer:
                         await resp.write(b": keep-alive\n\n")
                         continue
                 wake.clear()
+                if self._closing:  # the browser's EventSource reconnects to the next view
+                    break
                 wait = _KEEPALIVE_S
                 versions = self.state.versions()
                 for key, version in versions.items():
