@@ -237,7 +237,6 @@ def test_close_during_a_reconnect_releases_the_port_that_just_opened() -> None:
 
 
 def test_flat_options_baud_none_is_the_default_and_bad_reconnect_options_are_named() -> None:
-    port = ScriptedPort()
     drv = open_icub_face(port="loop://", baud=None)
     try:
         assert drv.status == (ONLINE, "serial port loop:// open (9600 7E1)")
@@ -247,7 +246,6 @@ def test_flat_options_baud_none_is_the_default_and_bad_reconnect_options_are_nam
         open_icub_face(port="loop://", reconnect_often=True)
     assert str(info.value).startswith("icub driver: bad reconnect option: ")
     assert "often" in str(info.value)
-    assert port.commands == []
 
 
 def test_an_empty_port_is_a_config_error() -> None:

@@ -184,8 +184,7 @@ def test_a_quiet_stream_gets_keep_alives(site, monkeypatch) -> None:
     with _events(s.url) as sock:
         got = _read_until(sock, b": keep-alive\n\n")
         assert got.startswith(b"HTTP/1.1 200 OK") and b"text/event-stream" in got
-        assert b": keep-alive\n\n" in got
-        assert b"event: drops\n" not in got or b"data: " in got
+        assert b": keep-alive\n\n" in got and b"event: " not in got  # nothing changed: no items, only keep-alives
 
 
 def test_a_stream_open_at_shutdown_ends_and_does_not_hold_up_the_exit(site) -> None:
