@@ -228,7 +228,7 @@ def test_close_during_a_reconnect_releases_the_port_that_just_opened() -> None:
     assert _until(lambda: len(calls) == 2)
     closer = threading.Thread(target=drv.close)
     closer.start()
-    time.sleep(0.2)
+    assert _until(lambda: drv._closed)  # close() has begun (it waits for the worker) before the port opens
     release.set()
     closer.join(10)
     assert not closer.is_alive()
