@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import termios
+import threading
 import time
 import tty
 from pathlib import Path
@@ -203,26 +204,29 @@ def test_cli_text_mode_prints_the_face_after_each_change() -> None:
         [sys.executable, "-m", "ferhal.firmware_mocks.icub_face", "--text", "-q"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(line.rstrip("\n") for line in proc.stdout), daemon=True)
     try:
-        path = _readline(proc, 20)
+        path = _readline(proc, 20)  # before the reader thread: nothing else is printed until a host writes
         assert path.startswith("/dev/pts/")
+        reader.start()
         fd = _host(path)
         try:
             os.write(fd, b"M38")
-            lines = []
-            for _ in range(40):
-                line = _readline(proc, 10)
-                lines.append(line)
-                if line.startswith("L="):
-                    break
-            assert lines[-1] == "L=00 R=00 M=38 S=??"
-            assert not any(x.startswith("link ") for x in lines)  # no --link, no link line
+            deadline = time.monotonic() + 20
+            while not any(x.startswith("L=") for x in list(lines)) and time.monotonic() < deadline:
+                time.sleep(0.05)
         finally:
             os.close(fd)
     finally:
         proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=10)
+        proc.wait(timeout=10)
+        reader.join(10)
+        err = proc.stderr.read()
+        proc.stderr.close()
     assert proc.returncode == 0, err
+    assert "L=00 R=00 M=38 S=??" in lines
+    assert not any(x.startswith("link ") for x in lines)  # no --link, no link line
 
 
 def test_cli_at_a_speed_termios_cannot_set_exits_1() -> None:
