@@ -139,3 +139,15 @@ def test_the_cheap_image_check_passes_raw_frames_and_catches_lying_ones() -> Non
     assert image_data_url_check(raw) is True
     assert image_data_url_check(png) is True
     assert image_data_url_check(fake) is False
+
+
+def test_a_png_frame_is_passed_to_the_browser_as_it_came() -> None:
+    ok, buf = cv2.imencode(".png", np.full((3, 5, 3), 255, np.uint8))
+    assert ok
+    st = ViewState(clock=lambda: T0)
+    st.ingest("ferhal/frames/cam", encode(FrameMessage(source="cam", width=5, height=3, encoding=Encoding.PNG,
+                                                       data=buf.tobytes())))
+    item = st.item("frame:cam")
+    assert item is not None
+    assert item["image"] == "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode()
+    assert item["image"].startswith("data:image/png;base64,iVBORw0KGgo")  # the PNG signature, base64
