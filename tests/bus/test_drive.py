@@ -9,12 +9,12 @@ import threading
 from typing import Any, ClassVar
 
 import pytest
-from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, State, StatusMessage
 
 import ferhal
 from ferhal import Expression
 from ferhal.drive import run_driver_node
 from ferhal.drivers import Driver, DriverPlugin
+from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, State, StatusMessage
 
 
 class RecordingDriver(Driver):

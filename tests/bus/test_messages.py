@@ -7,6 +7,9 @@ import sys
 import textwrap
 
 import pytest
+
+import ferhal
+from ferhal import Expression
 from ferhal.protocol import (
     Encoding,
     ExpressionMessage,
@@ -16,9 +19,6 @@ from ferhal.protocol import (
     StatusMessage,
     encode,
 )
-
-import ferhal
-from ferhal import Expression
 
 
 def _connect(broker, closing, node=None, **kw):

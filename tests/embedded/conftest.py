@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
 from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, Kind, StatusMessage
 
 C_DIR = Path(str(files("ferhal.protocol") / "c"))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import struct
 
 import pytest
+
 from ferhal.protocol import Deframer, decode, encode, frame
 from ferhal.protocol.testvectors import from_plain, load
 

@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import cbor2
 import pytest
+
 from ferhal.protocol import ProtocolError, decode
 from ferhal.protocol.testvectors import load
 

@@ -5,6 +5,10 @@ from __future__ import annotations
 import random
 
 import cbor2
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from ferhal import Expression
 from ferhal.protocol import (
     Deframer,
     Encoding,
@@ -18,10 +22,6 @@ from ferhal.protocol import (
     frame,
 )
 from ferhal.protocol.testvectors import from_plain, load
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
-from ferhal import Expression
 
 SEEDS = [bytes.fromhex(v["hex"]) for name in ("valid.json", "accepted.json", "invalid.json") for v in load(name)]
 SEEDS = [s for s in SEEDS if len(s) < 2000]

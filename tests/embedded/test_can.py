@@ -6,11 +6,11 @@ import uuid
 
 import can
 import pytest
+
+from ferhal import Expression
 from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, ProtocolError, encode
 from ferhal.protocol.can import CanConfig, CanLink
 from ferhal.protocol.testvectors import from_plain, load
-
-from ferhal import Expression
 
 VALID = [from_plain(v["message"]) for v in load("valid.json")]
 

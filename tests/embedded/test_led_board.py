@@ -9,10 +9,10 @@ import uuid
 
 import pytest
 import serial
-from ferhal.protocol import Deframer, Encoding, ExpressionMessage, FrameMessage, State, StatusMessage, frame
-from ferhal.protocol.can import CanConfig, CanLink
 
 from ferhal import Expression
+from ferhal.protocol import Deframer, Encoding, ExpressionMessage, FrameMessage, State, StatusMessage, frame
+from ferhal.protocol.can import CanConfig, CanLink
 
 
 class PtyHost:

@@ -12,11 +12,11 @@ import uuid
 from pathlib import Path
 
 import pytest
-from ferhal.protocol import ExpressionMessage, State, StatusMessage, frame
 
 import ferhal
 from ferhal import Expression
 from ferhal.link import CanDevice, LinkBridge, LinkRunner, SerialDevice
+from ferhal.protocol import ExpressionMessage, State, StatusMessage, frame
 
 
 class Recorder:

@@ -13,9 +13,9 @@ import tty
 from pathlib import Path
 
 import pytest
-from ferhal.protocol import Deframer, Encoding, FrameMessage, State, StatusMessage, frame
 
 import ferhal
+from ferhal.protocol import Deframer, Encoding, FrameMessage, State, StatusMessage, frame
 
 
 def _link(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:

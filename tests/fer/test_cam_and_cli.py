@@ -9,12 +9,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from ferhal.protocol import Encoding, decode, encode
 
 from ferhal import ConfigError
 from ferhal.fer.cam import make_frame, open_source, parse_size
 from ferhal.fer.images import from_frame
 from ferhal.fer.model_cli import main as model_main
+from ferhal.protocol import Encoding, decode, encode
 
 
 def _img(v: int) -> np.ndarray:

@@ -12,9 +12,9 @@ import sys
 import time
 
 import pytest
-from ferhal.protocol import ExpressionMessage, State, StatusMessage, decode
 
 from ferhal import Expression
+from ferhal.protocol import ExpressionMessage, State, StatusMessage, decode
 
 MOSQUITTO = shutil.which("mosquitto") or (
     "/usr/sbin/mosquitto" if os.path.exists("/usr/sbin/mosquitto") else None

@@ -7,11 +7,11 @@ import logging
 import cv2
 import numpy as np
 import pytest
-from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, ProtocolError, decode, encode, now_us
 
 from ferhal import Expression
 from ferhal.fer import Recognizer
 from ferhal.fer.node import FerNode
+from ferhal.protocol import Encoding, ExpressionMessage, FrameMessage, ProtocolError, decode, encode, now_us
 
 
 @pytest.fixture(scope="module")

@@ -6,12 +6,12 @@ import cv2
 import numpy as np
 import onnx
 import pytest
-from ferhal.protocol import Encoding, FrameMessage, now_us
 from onnx import TensorProto, helper
 
 from ferhal import Expression, ModelError
 from ferhal.fer import ImageError, Recognizer, load_model
 from ferhal.fer.images import from_frame, to_image
+from ferhal.protocol import Encoding, FrameMessage, now_us
 
 
 @pytest.fixture(scope="module")

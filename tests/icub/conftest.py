@@ -8,9 +8,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from ferhal.firmware_mocks.icub_face import IcubFaceMock
 
 import ferhal
+from ferhal.firmware_mocks.icub_face import IcubFaceMock
 
 #: docs/HARDWARE.md §2, "Category -> face", with the emotion table filled in (the spec, written out by hand)
 SPEC_FACES: dict[str, list[str]] = {

@@ -5,6 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from ferhal import ConfigError, Expression, FerhalError
 from ferhal.drivers.icub_face_serial import (
     Command,
     FacePlanner,
@@ -16,10 +20,6 @@ from ferhal.drivers.icub_face_serial import (
     parse_emotions_ini,
 )
 from ferhal.drivers.icub_face_serial.emotions import load_emotions
-from hypothesis import given
-from hypothesis import strategies as st
-
-from ferhal import ConfigError, Expression, FerhalError
 
 # docs/HARDWARE.md §2's emotion table, written out from the document
 SPEC_TABLE = {

@@ -9,11 +9,10 @@ import threading
 import time
 from pathlib import Path
 
-from ferhal.firmware_mocks.icub_face import IcubFaceMock
-from ferhal.protocol import ExpressionMessage, State, StatusMessage, now_us
-
 import ferhal
 from ferhal import Expression
+from ferhal.firmware_mocks.icub_face import IcubFaceMock
+from ferhal.protocol import ExpressionMessage, State, StatusMessage, now_us
 
 
 def test_ferhal_drive_icub_follows_the_topic_and_reports_loss(broker, mock: IcubFaceMock, tmp_path: Path,

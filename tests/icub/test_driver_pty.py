@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 import serial
-from ferhal.drivers.icub_face_serial import FAULT, ONLINE, IcubFaceDriver
-from ferhal.firmware_mocks.icub_face import IcubFaceMock
 
 import ferhal
 from ferhal import DriverError, Expression
+from ferhal.drivers.icub_face_serial import FAULT, ONLINE, IcubFaceDriver
+from ferhal.firmware_mocks.icub_face import IcubFaceMock
 
 
 def test_open_driver_returns_a_driver(mock: IcubFaceMock, open_icub) -> None:

@@ -6,11 +6,10 @@ import logging
 import threading
 from pathlib import Path
 
-from ferhal.firmware_mocks.icub_face import IcubFaceMock
-from ferhal.protocol import State, StatusMessage
-
 import ferhal
 from ferhal.drive import run_driver_node
+from ferhal.firmware_mocks.icub_face import IcubFaceMock
+from ferhal.protocol import State, StatusMessage
 
 DRIVER_LOG = "ferhal.drivers.icub_face_serial.driver"
 

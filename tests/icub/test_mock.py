@@ -15,12 +15,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from ferhal.firmware_mocks import icub_face_draw as draw
-from ferhal.firmware_mocks.icub_face import CommandParser, IcubFaceMock
 from hypothesis import given
 from hypothesis import strategies as st
 
 from ferhal import Expression
+from ferhal.firmware_mocks import icub_face_draw as draw
+from ferhal.firmware_mocks.icub_face import CommandParser, IcubFaceMock
 
 
 def _host(path: str, baud: int = termios.B9600) -> int:

@@ -8,11 +8,11 @@ import inspect
 from pathlib import Path
 
 import pytest
+
+from ferhal.drivers import DriverPlugin, available_drivers, load_plugin
 from ferhal.drivers.icub_face_serial import IcubFaceDriver, IcubFacePlugin
 from ferhal.firmware_mocks import icub_face, icub_face_draw
 from ferhal.firmware_mocks.icub_face import IcubFaceMock
-
-from ferhal.drivers import DriverPlugin, available_drivers, load_plugin
 
 
 def test_entry_point_is_registered() -> None:

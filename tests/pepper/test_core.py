@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import pytest
-from ferhal.drivers.pepper_leds import LedCall, LedConfig, LedPlanner, Palette, plan_calls
-from ferhal.drivers.pepper_leds.core import scale_colour
 from hypothesis import given
 from hypothesis import strategies as st
 
 from ferhal import ConfigError, Expression, FerhalError
+from ferhal.drivers.pepper_leds import LedCall, LedConfig, LedPlanner, Palette, plan_calls
+from ferhal.drivers.pepper_leds.core import scale_colour
 
 # docs/HARDWARE.md §3, the reference interface's palette
 HARDWARE_PALETTE = {

@@ -7,10 +7,10 @@ import subprocess
 import sys
 
 import pytest
-from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
-from ferhal.protocol import ExpressionMessage, StatusMessage, now_us
 
 import ferhal
+from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
+from ferhal.protocol import ExpressionMessage, StatusMessage, now_us
 
 from .conftest import wait_until
 

@@ -9,16 +9,15 @@ import time
 from collections import Counter
 
 import pytest
-from ferhal.drivers.pepper_leds import PepperLedsPlugin
-from ferhal.drivers.pepper_leds.client import FAULT, OFFLINE, ONLINE, import_qi, normalise_url
-from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
 
 import ferhal
 from ferhal import ConfigError, DriverError, Expression
 from ferhal.drivers import DriverPlugin, load_plugin
+from ferhal.drivers.pepper_leds import PepperLedsPlugin
+from ferhal.drivers.pepper_leds.client import FAULT, OFFLINE, ONLINE, import_qi, normalise_url
+from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
 
 from .conftest import wait_until
-
 
 # docs/HARDWARE.md §3, the reference interface's palette, typed from the table (not the palette under test)
 HARDWARE_COLOURS = {"neutral": 0xFFFFFF, "happy": 0x00FF00, "sad": 0x0000FF, "surprise": 0xFF8000,

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import pytest
 import qi
+
 from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
 
 from .conftest import wait_until

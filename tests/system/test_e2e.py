@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
-from ferhal.firmware_mocks.icub_face import IcubFaceMock
-from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
 
 from ferhal.demo import prepare_scenes
+from ferhal.firmware_mocks.icub_face import IcubFaceMock
+from ferhal.firmware_mocks.naoqi_leds import NaoqiLedsMock
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "icub-pepper-lab.toml"
 NODES = ("pc-a", "s-1", "pc-icub", "pc-pepper", "pc-webcam")
