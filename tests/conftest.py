@@ -185,7 +185,9 @@ class Broker:
         self.proc = subprocess.Popen(self.command(), stdout=log, stderr=subprocess.STDOUT)
         log.close()
         deadline = time.monotonic() + 10
-        while not _accepts(self.port):
+        from ferhal.topology.runner import listens  # this process must listen: a foreign listener does not count
+
+        while listens(self.proc.pid, self.port) is False or not _accepts(self.port):
             if self.proc.poll() is not None:
                 raise RuntimeError(f"{self.kind} exited with {self.proc.returncode} on port {self.port}")
             if time.monotonic() > deadline:
@@ -255,6 +257,13 @@ def mosquitto_with(tmp_path: Path) -> Iterator[Callable[..., Broker]]:
     def start(extra_conf: str, anonymous: bool = True) -> Broker:
         b = Broker("mosquitto", tmp_path, extra_conf=extra_conf, anonymous=anonymous)
         started.append(b)
+        for _attempt in range(2):  # the port was picked free and released: another program may have taken it
+            try:
+                b.start()
+                return b
+            except RuntimeError:
+                b.kill()
+                b.port = free_port()
         b.start()
         return b
 

@@ -73,10 +73,26 @@ class BrokerProc:
         return self.proc.poll() is None
 
 
+#: how many free ports a start tries: a port is picked free, released, then bound by the broker, so another
+#: program may take it in between (the broker then exits, "address already in use", and another is picked)
+PORT_ATTEMPTS = 3
+
+
+class PortTaken(AssertionError):
+    """The broker exited because its port was taken after it was picked."""
+
+
 def _wait_listening(b: BrokerProc, port: int) -> None:
+    """Wait until the broker process itself listens on ``port`` (a foreign listener there does not count)."""
+    from ferhal.topology.runner import listens
+
     def up() -> bool:
         if b.proc.poll() is not None:
-            raise AssertionError(f"{b.name} exited with {b.proc.returncode}: {b.log_text()[-2000:]}")
+            text = b.log_text()
+            error = PortTaken if "address already in use" in text.lower() else AssertionError
+            raise error(f"{b.name} exited with {b.proc.returncode}: {text[-2000:]}")
+        if listens(b.proc.pid, port) is False:
+            return False
         try:
             socket.create_connection(("127.0.0.1", port), timeout=1).close()
             return True
@@ -98,6 +114,15 @@ def _stop(b: BrokerProc) -> None:
 
 def start_ferhal(tmp: Path, config: str | None = None, args: tuple[str, ...] = (), tls: bool = False) -> BrokerProc:
     """Start ferhal-broker on a free port; ``config`` is TOML text (port added by this helper)."""
+    for _attempt in range(PORT_ATTEMPTS - 1):
+        try:
+            return _start_ferhal_once(tmp, config, args, tls)
+        except PortTaken:
+            continue
+    return _start_ferhal_once(tmp, config, args, tls)
+
+
+def _start_ferhal_once(tmp: Path, config: str | None, args: tuple[str, ...], tls: bool) -> BrokerProc:
     port = free_port()
     tls_port = free_port() if tls else None
     cmd = broker_command() + ["--port", str(port), "-v", *args]
@@ -124,6 +149,15 @@ def start_ferhal(tmp: Path, config: str | None = None, args: tuple[str, ...] = (
 
 def start_mosquitto(tmp: Path) -> BrokerProc:
     """Start the real mosquitto on a free loopback port with anonymous access."""
+    for _attempt in range(PORT_ATTEMPTS - 1):
+        try:
+            return _start_mosquitto_once(tmp)
+        except PortTaken:
+            continue
+    return _start_mosquitto_once(tmp)
+
+
+def _start_mosquitto_once(tmp: Path) -> BrokerProc:
     port = free_port()
     conf = tmp / f"mosquitto-{port}.conf"
     conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")

@@ -201,10 +201,10 @@ def test_echo_refuses_an_interval_that_is_not_positive_and_finite(dead_port, int
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_echo_refuses_a_negative_count(free_port) -> None:
+def test_echo_refuses_a_negative_count(dead_port) -> None:
     # -1 passed as "a count" and made ferhal-echo exit after the first message, as --count 1 does
     proc = subprocess.run([sys.executable, "-m", "ferhal.echo", "x", "--count", "-1",
-                           "--broker", f"mqtt://127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=30)
+                           "--broker", f"mqtt://127.0.0.1:{dead_port()}"], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.startswith("ferhal-echo: --count -1: must be 0 (never) or more"), proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1

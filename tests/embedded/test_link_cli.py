@@ -67,8 +67,8 @@ def test_a_missing_device_fails_fast_naming_the_causes(broker, tmp_path: Path) -
     assert port in line and "dialout" in line and "ferhal-mock led-board" in line and "--wait" in line, line
 
 
-def test_no_broker_says_how_to_start_one(free_port) -> None:
-    proc = _link("--serial", "loop://", "--name", "dev", "--broker", f"mqtt://127.0.0.1:{free_port()}")
+def test_no_broker_says_how_to_start_one(dead_port) -> None:
+    proc = _link("--serial", "loop://", "--name", "dev", "--broker", f"mqtt://127.0.0.1:{dead_port()}")
     assert proc.returncode == 1
     line = _one_line(proc.stderr)
     assert "cannot reach broker" in line and "`ferhal-broker`" in line and "--broker" in line, line

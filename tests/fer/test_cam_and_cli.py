@@ -154,12 +154,12 @@ def test_unreachable_broker_at_start_is_a_runtime_failure(module):
     """No broker is exit 1 (the supervisor retries it), unlike the configuration errors above."""
     import socket
 
-    with socket.socket() as s:
+    with socket.socket() as s:  # held bound (never listening) while the tool runs: no one else can listen there
         s.bind(("127.0.0.1", 0))
         url = f"mqtt://127.0.0.1:{s.getsockname()[1]}"
-    argv = [FACE] if module.endswith("cam") else []
-    proc = subprocess.run([sys.executable, "-m", module, *argv, "--broker", url], capture_output=True, text=True,
-                          timeout=60)
+        argv = [FACE] if module.endswith("cam") else []
+        proc = subprocess.run([sys.executable, "-m", module, *argv, "--broker", url], capture_output=True,
+                              text=True, timeout=60)
     assert proc.returncode == 1, proc.stderr
     assert "cannot start" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
 

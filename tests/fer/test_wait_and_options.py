@@ -13,18 +13,18 @@ from ferhal.protocol import State, StatusMessage
 FACE = str(Path(__file__).resolve().parents[2] / "ferhal" / "data" / "faces" / "astronaut.png")
 
 
-def test_threads_0_is_a_bad_option(free_port) -> None:
+def test_threads_0_is_a_bad_option(dead_port) -> None:
     proc = subprocess.run([sys.executable, "-m", "ferhal.fer.node", "--threads", "0", "--broker",
-                           f"mqtt://127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=120)
+                           f"mqtt://127.0.0.1:{dead_port()}"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr  # a usage error, not "the model cannot load"
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "--threads 0: must be >= 1" in lines[0], proc.stderr
     assert "cannot load" not in proc.stderr
 
 
-def test_no_broker_says_how_to_start_one(free_port) -> None:
+def test_no_broker_says_how_to_start_one(dead_port) -> None:
     for module, extra in (("ferhal.fer.node", []), ("ferhal.fer.cam", [FACE])):
-        proc = subprocess.run([sys.executable, "-m", module, *extra, "--broker", f"mqtt://127.0.0.1:{free_port()}"],
+        proc = subprocess.run([sys.executable, "-m", module, *extra, "--broker", f"mqtt://127.0.0.1:{dead_port()}"],
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 1, proc.stderr
         lines = proc.stderr.strip().splitlines()

@@ -62,12 +62,17 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+class PortTaken(AssertionError):
+    """QEMU could not bind its UART's port: another program took it after it was picked."""
+
+
 class Qemu:
     """qemu-system-arm running the image, its UART0 a TCP server on 127.0.0.1 that waits for a client."""
 
     def __init__(self, elf: Path, log_dir: Path, port: int | None = None) -> None:
         self.elf = elf
         self.port = port or free_port()
+        self.picked = port is None  # picked free and released: another program may take it before QEMU binds it
         self.log_dir = log_dir
         self.proc: subprocess.Popen[bytes] | None = None
         self.starts = 0
@@ -82,13 +87,28 @@ class Qemu:
                 "-serial", f"tcp:127.0.0.1:{self.port},server=on,wait=on", *extra]
 
     def start(self) -> Qemu:
+        """Start QEMU and wait until it listens; a first start on a picked port that another program took in
+        the meantime ("Address already in use") moves to a new port, at most twice."""
+        for _attempt in range(2 if self.picked and self.starts == 0 else 0):
+            try:
+                return self._start_once()
+            except PortTaken:
+                self.port = free_port()
+        return self._start_once()
+
+    def _start_once(self) -> Qemu:
         self.starts += 1
         with open(self.log_dir / f"qemu-{self.port}-{self.starts}.log", "wb") as log:
             self.proc = subprocess.Popen(self.command(), stdout=log, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 10
-        while not _listening(self.port):  # QEMU holds the guest until a client connects
+        from ferhal.topology.runner import listens  # QEMU itself must listen: a foreign listener does not count
+
+        # QEMU holds the guest until a client connects (connecting here would be its one client: /proc is read)
+        while not _listening(self.port) or listens(self.proc.pid, self.port) is False:
             if self.proc.poll() is not None:
-                raise AssertionError(f"qemu exited with {self.proc.returncode}: {self.log()}")
+                text = self.log()
+                error = PortTaken if "address already in use" in text.lower() else AssertionError
+                raise error(f"qemu exited with {self.proc.returncode}: {text}")
             if time.monotonic() > deadline:
                 raise AssertionError(f"qemu did not listen on {self.port} within 10 s: {self.log()}")
             time.sleep(0.02)

@@ -100,8 +100,8 @@ def test_a_missing_board_names_the_likely_causes(broker, tmp_path: Path) -> None
     assert port in line and "dialout" in line and "ferhal-mock icub-face" in line, line
 
 
-def test_no_broker_says_how_to_start_one(mock: IcubFaceMock, free_port) -> None:
-    url = f"mqtt://127.0.0.1:{free_port()}"
+def test_no_broker_says_how_to_start_one(mock: IcubFaceMock, dead_port) -> None:
+    url = f"mqtt://127.0.0.1:{dead_port()}"
     proc = subprocess.run([sys.executable, "-m", "ferhal.drive", "icub", "--port", mock.path, "--broker", url],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1

@@ -175,12 +175,12 @@ def test_full_disk_is_a_clear_error(broker, recorder, run_ferhal, tiny_tmpfs: Pa
     assert session.complete and len(entries) > 10
 
 
-def test_usage_and_broker_errors(run_ferhal, free_port, tmp_path: Path) -> None:
+def test_usage_and_broker_errors(run_ferhal, dead_port, tmp_path: Path) -> None:
     r = run_ferhal("record")
     assert r.returncode == 2 and r.stderr.strip() == "ferhal record: -o FILE is required (the MCAP file to write)"
     r = run_ferhal("record", "-o", str(tmp_path / "x.mcap"), "--split-size", "lots")
     assert r.returncode == 2 and "is not a size" in r.stderr
-    r = run_ferhal("record", "-o", str(tmp_path / "x.mcap"), "--broker", f"mqtt://127.0.0.1:{free_port()}")
+    r = run_ferhal("record", "-o", str(tmp_path / "x.mcap"), "--broker", f"mqtt://127.0.0.1:{dead_port()}")
     assert r.returncode == 1 and "cannot reach the broker" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x.mcap").exists()  # nothing recorded, no file left
     r = run_ferhal("replay", str(tmp_path / "missing.mcap"))

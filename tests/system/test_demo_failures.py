@@ -94,18 +94,26 @@ def test_full_run_on_a_fixed_port_keeps_logs_and_never_mixes_or_follows_links(tm
     keep = out / "notes.txt"  # not the demo's: left alone
     keep.write_text("mine\n")
 
-    port = _free_port()
-    proc = subprocess.Popen([FERHAL, "demo", "--seconds", "12", "--port", str(port), "--out", str(out),
-                             "--no-table"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     statuses: list[str] = []
-    try:
-        deadline = time.monotonic() + 90
+    # the port is picked free, released, then bound by the demo's broker: if another program took it in
+    # between, the demo exits 2 naming it "already in use" (tested above); then try another, at most 3 times
+    for _attempt in range(3):
+        port = _free_port()
+        proc = subprocess.Popen([FERHAL, "demo", "--seconds", "12", "--port", str(port), "--out", str(out),
+                                 "--no-table"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         bus = None
+        deadline = time.monotonic() + 90
         while bus is None and time.monotonic() < deadline and proc.poll() is None:
             try:
                 bus = ferhal.connect(f"mqtt://127.0.0.1:{port}", timeout=2)
             except Exception:
                 time.sleep(0.5)
+        if bus is not None or proc.poll() is None:
+            break
+        stdout, stderr = proc.communicate(timeout=60)
+        if not (proc.returncode == 2 and "already in use" in stderr):
+            break
+    try:
         assert bus is not None, "the demo's broker never listened on --port"
         got = threading.Event()
 

@@ -34,6 +34,45 @@ def finish(proc: subprocess.Popen[bytes], timeout: float = 60) -> int:
         pytest.fail(f"process did not end within {timeout:g} s")
 
 
+#: how many ports a test tries before it gives up: the port is picked free, released, then bound by the
+#: topology's broker, so another program may take it in between (the broker then exits 2, "already in use")
+PORT_ATTEMPTS = 3
+
+
+def port_taken(log: Path) -> bool:
+    """True if the topology's broker could not bind its port (another program took it after it was picked)."""
+    return "address already in use" in log.read_bytes().decode("utf-8", "replace")
+
+
+def run_on_a_free_port(tmp_path: Path, free_port, topology: str, *extra: str, wait_for=None, ready: str = "",
+                       timeout: float = 30) -> tuple[subprocess.Popen[bytes], int, Path]:
+    """``ferhal run`` of ``topology`` (``{port}`` in it replaced), retried on a new port while the broker
+    reports its port taken, at most PORT_ATTEMPTS times; with ``ready``, also waits for that text in the log."""
+    for attempt in range(PORT_ATTEMPTS):
+        port = free_port()
+        toml = tmp_path / f"t{attempt}.toml"
+        toml.write_text(topology.replace("{port}", str(port)), encoding="utf-8")
+        log = tmp_path / f"run{attempt}.log"
+        proc = ferhal_run(toml, *extra, log=log)
+        if not ready:
+            if finish(proc) == 2 and port_taken(log):
+                continue
+            return proc, port, log
+        try:
+            wait_for(lambda: ready in log.read_bytes().decode("utf-8", "replace") or port_taken(log)  # noqa: B023
+                     or proc.poll() is not None, timeout, f"'{ready}' in the log")  # noqa: B023
+        except BaseException:
+            proc.kill()
+            proc.wait(timeout=10)
+            raise
+        if port_taken(log) and ready not in log.read_bytes().decode("utf-8", "replace"):
+            proc.send_signal(signal.SIGTERM)
+            finish(proc)
+            continue
+        return proc, port, log
+    pytest.fail(f"the topology's broker found its port taken {PORT_ATTEMPTS} times")
+
+
 @pytest.fixture
 def foreign() -> socket.socket:
     """Another program listening on a loopback port (it never answers)."""
@@ -128,24 +167,17 @@ def test_exit_1_is_restarted_with_backoff(tmp_path: Path) -> None:
 
 
 def test_clean_stop_order_and_ctrl_c(tmp_path: Path, wait_for, free_port) -> None:
-    port = free_port()
     link = tmp_path / "tty"
-    toml = tmp_path / "t.toml"
-    toml.write_text(
-        f'broker = "mqtt://127.0.0.1:{port}"\n[nodes.a]\n'
-        f"[[nodes.a.broker]]\nport = {port}\n"
+    proc, _port, log = run_on_a_free_port(
+        tmp_path, free_port,
+        'broker = "mqtt://127.0.0.1:{port}"\n[nodes.a]\n'
+        "[[nodes.a.broker]]\nport = {port}\n"
         f'[[nodes.a.mock]]\ndevice = "icub-face"\nlink = "{link}"\n'
         '[[nodes.a.manager]]\noutputs = ["ferhal/expressions/icub"]\n'
-        f'[[nodes.a.driver]]\ndriver = "icub"\noptions = {{ port = "{link}" }}\n'
-    )
-    log = tmp_path / "run.log"
-    proc = ferhal_run(toml, log=log)
-    try:
-        wait_for(lambda: "showing expressions" in log.read_text(), 30, "the driver to run")
-    except BaseException:
-        proc.kill()
-        proc.wait(timeout=10)
-        raise
+        f'[[nodes.a.driver]]\ndriver = "icub"\noptions = {{ port = "{link}" }}\n',
+        wait_for=wait_for, ready="showing expressions")
+    if proc.poll() is not None:
+        pytest.fail(f"ferhal run ended with {proc.returncode} before the driver ran:\n{log.read_text()}")
     proc.send_signal(signal.SIGINT)  # what Ctrl-C sends
     rc = finish(proc)
     text = log.read_text()
@@ -174,12 +206,11 @@ def test_run_stops_the_node_and_returns_2_when_a_child_exits_2(tmp_path: Path) -
 
 
 def test_runner_log_lines_escape_control_characters(tmp_path: Path, free_port) -> None:
-    port = free_port()
-    toml = tmp_path / "t.toml"
-    toml.write_text(f'broker = "mqtt://127.0.0.1:{port}"\n[nodes.a]\n[[nodes.a.broker]]\nport = {port}\n'
-                    '[[nodes.a.forward]]\nfrom = "x/\\u001b[2J\\r\\u009bfake"\nto = "y/z"\n', encoding="utf-8")
-    log = tmp_path / "run.log"
-    rc = finish(ferhal_run(toml, "--seconds", "2", log=log))
+    proc, _port, log = run_on_a_free_port(
+        tmp_path, free_port,
+        'broker = "mqtt://127.0.0.1:{port}"\n[nodes.a]\n[[nodes.a.broker]]\nport = {port}\n'
+        '[[nodes.a.forward]]\nfrom = "x/\\u001b[2J\\r\\u009bfake"\nto = "y/z"\n', "--seconds", "2")
+    rc = proc.returncode
     text = log.read_bytes().decode("utf-8")
     assert rc == 0, text
     assert "\x1b" not in text and "\r" not in text and "\x9b" not in text
@@ -189,18 +220,12 @@ def test_runner_log_lines_escape_control_characters(tmp_path: Path, free_port) -
 
 def test_children_output_is_relayed_escaped(tmp_path: Path, free_port, wait_for) -> None:
     # a driver logs its port; a port from the file with an escape sequence must not reach the terminal raw
-    port = free_port()
-    toml = tmp_path / "t.toml"
-    toml.write_text(f'broker = "mqtt://127.0.0.1:{port}"\n[nodes.a]\n[[nodes.a.broker]]\nport = {port}\n'
-                    '[[nodes.a.driver]]\ndriver = "icub"\noptions = { port = "/nonexistent/tty\\u001b[2Jx" }\n',
-                    encoding="utf-8")
-    log = tmp_path / "run.log"
-    proc = ferhal_run(toml, log=log)
-    try:
-        wait_for(lambda: "tty\\x1b[2Jx" in log.read_bytes().decode("utf-8", "replace") or proc.poll() is not None,
-                 30, "the driver to report its port")
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        finish(proc)
+    proc, _port, log = run_on_a_free_port(
+        tmp_path, free_port,
+        'broker = "mqtt://127.0.0.1:{port}"\n[nodes.a]\n[[nodes.a.broker]]\nport = {port}\n'
+        '[[nodes.a.driver]]\ndriver = "icub"\noptions = { port = "/nonexistent/tty\\u001b[2Jx" }\n',
+        wait_for=wait_for, ready="tty\\x1b[2Jx")
+    proc.send_signal(signal.SIGTERM)
+    finish(proc)
     text = log.read_bytes().decode("utf-8")
     assert "\x1b" not in text and "tty\\x1b[2Jx" in text, text

@@ -125,11 +125,11 @@ def test_write_uses_the_streaming_command(names: YarpNameServer, server: str, pe
     assert got[0] == b"\0\0\0\0~D\0\x01" + bytes.fromhex("04 01 00 00 01 00 00 00 03 00 00 00") + b"L02"
 
 
-def test_unknown_port_and_dead_name_server(server: str, free_port: Callable[[], int]) -> None:
+def test_unknown_port_and_dead_name_server(server: str, dead_port: Callable[[], int]) -> None:
     with pytest.raises(YarpError, match="/nobody is not registered"):
         connect("/nobody", server)
     with pytest.raises(NameServerError, match="unreachable.*yarpserver running"):
-        connect("/x", f"127.0.0.1:{free_port()}")
+        connect("/x", f"127.0.0.1:{dead_port()}")
 
 
 @pytest.mark.parametrize("behaviour, words", [

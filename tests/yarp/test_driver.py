@@ -133,11 +133,11 @@ def test_server_from_yarp_conf(face: IcubYarpMock, names: YarpNameServer, tmp_pa
     assert face.rpc_log == ["set all hap"]
 
 
-def test_open_errors_are_one_line(server: str, free_port: Callable[[], int]) -> None:
+def test_open_errors_are_one_line(server: str, dead_port: Callable[[], int]) -> None:
     with pytest.raises(DriverError, match="/icub/face/emotions/in is not registered"):
         ferhal.open_driver("icub-yarp", yarp_server=server)
     with pytest.raises(DriverError, match="unreachable"):
-        ferhal.open_driver("icub-yarp", yarp_server=f"127.0.0.1:{free_port()}")
+        ferhal.open_driver("icub-yarp", yarp_server=f"127.0.0.1:{dead_port()}")
     with pytest.raises(ConfigError, match="mode"):
         ferhal.open_driver("icub-yarp", yarp_server=server, mode="serial")
     with pytest.raises(ConfigError, match="YARP port name"):

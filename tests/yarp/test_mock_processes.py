@@ -9,7 +9,7 @@ import struct
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -40,11 +40,14 @@ def procs() -> Iterator[list[subprocess.Popen[str]]]:
                 p.wait()
 
 
-def test_mock_processes_and_quit(procs: list, tmp_path: Path, free_port: Callable[[], int]) -> None:
-    port = free_port()
-    names = start(["yarp-server", "--port", str(port)])
+def test_mock_processes_and_quit(procs: list, tmp_path: Path) -> None:
+    names = start(["yarp-server", "--port", "0"])  # any free port, read back from its yarp.conf line
     procs.append(names)
-    assert names.stdout is not None and names.stdout.readline() == f"127.0.0.1 {port} yarp\n"
+    assert names.stdout is not None
+    line = names.stdout.readline()
+    host, port_text, word = line.split()
+    port = int(port_text)
+    assert (host, word) == ("127.0.0.1", "yarp") and 0 < port < 65536 and line == f"127.0.0.1 {port} yarp\n"
     (tmp_path / "yarp.conf").write_text(f"127.0.0.1 {port} yarp\n")
     env = dict(os.environ, YARP_CONFIG_HOME=str(tmp_path))
     face = start(["icub-yarp", "--text"], env=env)  # the name server from yarp.conf
