@@ -212,13 +212,13 @@ def _load_acl(cfg: BrokerConfig, acl: Any, path: Path) -> None:
         raise ConfigError(f"config {path}: [acl] must be a table")
     for key, value in acl.items():
         if key == "default":
-            cfg.acl_default = _rule("acl.default", value)
+            cfg.acl_default = _rule(f"config {path}: acl.default", value)
         elif key == "anonymous":
-            cfg.acl_anonymous = _rule("acl.anonymous", value)
+            cfg.acl_anonymous = _rule(f"config {path}: acl.anonymous", value)
         elif key == "users":
             if not isinstance(value, dict):
                 raise ConfigError(f"config {path}: [acl.users] must be a table of users")
-            cfg.acl_users = {user: _rule(f"acl.users.{user}", rule) for user, rule in value.items()}
+            cfg.acl_users = {user: _rule(f"config {path}: acl.users.{user}", rule) for user, rule in value.items()}
         else:
             raise ConfigError(f"config {path}: acl.{key} is not known (allowed: default, anonymous, users)")
     if cfg.acl_users is None:

@@ -36,6 +36,8 @@ class ALLeds:
 
     @qi.bind(qi.Dynamic, [])
     def listGroups(self):
+        if mode == "slow-list":
+            threading.Event().wait(5.0)  # longer than the driver's timeout
         return groups
 
     @qi.bind(qi.Void, [qi.String, qi.Int32, qi.Float], methodName="fadeRGB")
@@ -43,6 +45,8 @@ class ALLeds:
         with self.lock:
             self.calls += 1
             self.last = rgb
+            if mode == "refuse":
+                raise RuntimeError("group " + name + " is busy")
             if not self.hung:
                 return None
             p = qi.Promise()
@@ -165,5 +169,36 @@ def test_answers_that_stop_without_a_flood_are_a_fault_too(service):
         assert "not answering" in d.status[1] and "2 calls waiting" in d.status[1]
         _control(url, "release")
         _wait(lambda: d.status[0] == ONLINE, "online again")
+    finally:
+        d.close()
+
+
+def test_a_list_groups_that_never_answers_fails_the_open_with_the_timeout(service):
+    url = service("slow-list")
+    start = time.monotonic()
+    with pytest.raises(DriverError) as err:
+        ferhal.open_driver("pepper", url=url, timeout=0.5)
+    assert str(err.value) == f"ALLeds.listGroups at {url}: no answer from {url} within 0.5 s"
+    assert time.monotonic() - start < 4.5  # bounded by the timeout, not by the service's 5 s
+
+
+def test_refused_calls_are_counted_and_logged_and_sent_again(service, caplog):
+    url = service("refuse")
+    d = ferhal.open_driver("pepper", url=url, timeout=3.0, backoff=(0.05, 0.4))
+    try:
+        with caplog.at_level("WARNING", logger="ferhal.drivers.pepper_leds"):
+            d.show(Expression.HAPPY)  # two fadeRGB calls (FaceLeds, ChestLeds), both refused by the robot
+            _wait(lambda: d.stats["call_errors"] == 2, "both refusals counted")
+            assert d.pending == 0  # an answer, even an error, is not a call waiting
+            lines = [r.getMessage() for r in caplog.records if "failed" in r.getMessage()]
+            assert len(lines) == 2, lines
+            assert all(ln.startswith("ALLeds.fadeRGB(") and ln.endswith("is busy") for ln in lines), lines
+            assert any("'FaceLeds'" in ln and "group FaceLeds is busy" in ln for ln in lines), lines
+        # still connected: not a loss, so no reconnect; the planner forgot, so the same colour is sent again
+        assert d.stats["disconnects"] == 0 and d.status[0] == ONLINE
+        calls_before = _control(url, "counts")[0]
+        assert calls_before == 2
+        d.show(Expression.HAPPY)
+        _wait(lambda: _control(url, "counts")[0] > calls_before, "the refused colour sent again")
     finally:
         d.close()
