@@ -223,3 +223,25 @@ def test_a_device_that_never_connected_leaves_no_status_at_a_clean_stop() -> Non
     seen.attach(None)
     seen.goodbye()
     assert pub.items[-1][1].state is State.OFFLINE and "ferhal-link stopped" in pub.items[-1][1].detail
+
+
+def test_bad_baud_and_backoff_are_usage_errors(dead_port) -> None:
+    url = f"mqtt://127.0.0.1:{dead_port()}"  # never reached: the options are refused first
+    for option, value, rule in (
+        ("--baud", "0", "--baud 0: a baud rate must be a positive number of bits per second"),
+        ("--baud", "-9600", "--baud -9600: a baud rate must be a positive number of bits per second"),
+        ("--backoff-max", "0", "--backoff-max 0.0: must be a finite number of seconds > 0"),
+        ("--backoff-max", "inf", "--backoff-max inf: must be a finite number of seconds > 0"),
+        ("--backoff-max", "nan", "--backoff-max nan: must be a finite number of seconds > 0"),
+    ):
+        proc = _link("--serial", "loop://", "--name", "dev", option, value, "--broker", url)
+        assert proc.returncode == 2, proc.stderr
+        assert _one_line(proc.stderr) == f"ferhal-link: {rule}", proc.stderr
+
+
+def test_a_can_interface_that_is_not_there_names_the_fix(broker) -> None:
+    proc = _link("--can-channel", "nosuchcan0", "--can-interface", "socketcan", "--name", "dev",
+                 "--broker", broker.url)
+    assert proc.returncode == 1, proc.stderr
+    line = _one_line(proc.stderr)
+    assert "cannot open CAN socketcan:nosuchcan0" in line and "(is the interface up? ip link set <channel> up)" in line
