@@ -170,6 +170,7 @@ class IcubYarpDriver(Driver):
         self.plan.forget()
         self.conn.close()
         self._set_status(FAULT, f"YARP port {self.port} lost ({reason}); reconnecting")
+        self._cond.notify_all()  # wake the worker now, not after its poll period: it reconnects
 
     # -- the worker thread ----------------------------------------------------------------------------
 
