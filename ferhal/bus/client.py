@@ -737,7 +737,8 @@ class Bus:
         else:
             if msg.kind is Kind.FRAME or len(payload) <= SMALL_MESSAGE_BYTES:
                 return msg
-            reason = f"a {msg.kind.name.lower()} message may be at most {SMALL_MESSAGE_BYTES} bytes"
+            kind = msg.kind.name.lower()
+            reason = f"{'an' if kind[0] in 'aeiou' else 'a'} {kind} message may be at most {SMALL_MESSAGE_BYTES} bytes"
         self._undecodable(repr(topic), len(payload), reason)
         return None
 
