@@ -444,8 +444,9 @@ def main(argv: list[str] | None = None) -> int:
                                      args.extended_id, args.fd)
         else:
             transport = PtyTransport()
-    except Exception as exc:  # cannot start: one line, non-zero
-        print(f"ferhal-mock led-board: cannot start: {exc}", file=sys.stderr)
+    except Exception as exc:  # cannot start: one line, non-zero, naming the CAN channel (a pty names itself)
+        where = f" on CAN {args.can_interface}:{args.can_channel}" if args.can_channel else ""
+        print(f"ferhal-mock led-board: cannot start{where}: {exc}", file=sys.stderr)
         return 1
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

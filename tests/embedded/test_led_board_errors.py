@@ -99,3 +99,23 @@ def test_the_boards_own_frames_match_the_spec_example() -> None:
     assert message.hex(" ") == "a6 00 01 01 07 02 1b 00 06 0a 24 18 1e 40 00 03 64 65 73 72 39 0a 01 0b f9 3b 00"
     assert led_board.to_frame(message) == spec_frame + b"\x00"
     assert led_board.read_uint_fields(message)[10] == 1  # category Happy
+
+
+def test_the_mock_command_line_refuses_bad_options_and_a_missing_can_channel() -> None:
+    import subprocess
+    import sys
+
+    def mock(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "ferhal.firmware_mocks.cli", "led-board", *args],
+                              capture_output=True, text=True, timeout=60)
+
+    r = mock("--name", "Bad Name")
+    assert r.returncode == 2
+    assert r.stderr.strip() == "ferhal-mock led-board: --name 'Bad Name': must be 1..32 of [a-z0-9_.-]"
+    r = mock("--can-channel", "nosuchcan0", "--can-interface", "socketcan")
+    assert r.returncode == 1, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    # no such interface, or no CAN in this kernel at all: either way the channel is named
+    assert lines[0].startswith("ferhal-mock led-board: cannot start on CAN socketcan:nosuchcan0: "), r.stderr
+    assert r.stdout == ""  # no device path printed: nothing started

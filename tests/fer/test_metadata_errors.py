@@ -44,6 +44,8 @@ def test_the_good_base_reads() -> None:
         ({"ferhal.crop_margin": "nan"}, "m.onnx: ferhal.crop_margin='nan': must be a number"),
         ({"ferhal.crop_margin": "2.5"}, "m.onnx: ferhal.crop_margin=2.5: must be a fraction of the box side, 0..2"),
         ({"ferhal.categories": "anger,disgust,fear,happy,sad,surprise,bored"}, "m.onnx: ferhal.categories: "),
+        ({"ferhal.categories": None}, "m.onnx: metadata key ferhal.categories is missing or empty"),
+        ({"ferhal.categories": " "}, "m.onnx: metadata key ferhal.categories is missing or empty"),
         ({"ferhal.input_size": "64"}, "m.onnx: ferhal.input_size='64': must be WIDTHxHEIGHT"),
         ({"ferhal.input_size": "64xabc"}, "m.onnx: ferhal.input_size='64xabc': must be WIDTHxHEIGHT"),
         ({"ferhal.input_size": "0x64"}, "m.onnx: ferhal.input_size=0x64: each side must be 1..4096"),
@@ -83,3 +85,19 @@ def test_direct_construction_errors_without_a_file_name() -> None:
     with pytest.raises(ModelError, match=r"^ferhal.scores is empty: must name the output tensor"):
         ModelInfo(labels=("a",), categories=(Expression.HAPPY,), input_size=(1, 1), color="grey", scale="x",
                   scores="")
+
+
+def test_to_props_writes_the_keys_back_with_the_old_crop_keys_or_the_margin() -> None:
+    old = ModelInfo.from_props(dict(GOOD, **{"ferhal.crop_pad": "4", "ferhal.crop_grow": "2", "ferhal.input": "x"}))
+    props = old.to_props()
+    assert (props["ferhal.crop_pad"], props["ferhal.crop_grow"], props["ferhal.input"]) == ("4", "2", "x")
+    assert "ferhal.crop_margin" not in props
+    assert ModelInfo.from_props(props) == old
+    new = ModelInfo.from_props(dict(GOOD, **{"ferhal.crop_margin": "0.25"})).to_props()
+    assert new["ferhal.crop_margin"] == "0.25" and "ferhal.crop_pad" not in new and "ferhal.input" not in new
+
+
+def test_never_outputs_names_the_categories_no_label_maps_to() -> None:
+    from ferhal.fer.metadata import never_outputs
+
+    assert never_outputs(ModelInfo.from_props(GOOD)) == ["contempt"]  # 7 labels: contempt is missing
