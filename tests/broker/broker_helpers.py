@@ -82,6 +82,17 @@ class PortTaken(AssertionError):
     """The broker exited because its port was taken after it was picked."""
 
 
+def retry_port(start: Callable[[], BrokerProc]) -> BrokerProc:
+    """``start()`` (which picks a free port each call), again while the broker finds its port taken, at most
+    PORT_ATTEMPTS times in all."""
+    for _attempt in range(PORT_ATTEMPTS - 1):
+        try:
+            return start()
+        except PortTaken:
+            continue
+    return start()
+
+
 def _wait_listening(b: BrokerProc, port: int) -> None:
     """Wait until the broker process itself listens on ``port`` (a foreign listener there does not count)."""
     from ferhal.topology.runner import listens
@@ -114,12 +125,7 @@ def _stop(b: BrokerProc) -> None:
 
 def start_ferhal(tmp: Path, config: str | None = None, args: tuple[str, ...] = (), tls: bool = False) -> BrokerProc:
     """Start ferhal-broker on a free port; ``config`` is TOML text (port added by this helper)."""
-    for _attempt in range(PORT_ATTEMPTS - 1):
-        try:
-            return _start_ferhal_once(tmp, config, args, tls)
-        except PortTaken:
-            continue
-    return _start_ferhal_once(tmp, config, args, tls)
+    return retry_port(lambda: _start_ferhal_once(tmp, config, args, tls))
 
 
 def _start_ferhal_once(tmp: Path, config: str | None, args: tuple[str, ...], tls: bool) -> BrokerProc:
@@ -149,12 +155,7 @@ def _start_ferhal_once(tmp: Path, config: str | None, args: tuple[str, ...], tls
 
 def start_mosquitto(tmp: Path) -> BrokerProc:
     """Start the real mosquitto on a free loopback port with anonymous access."""
-    for _attempt in range(PORT_ATTEMPTS - 1):
-        try:
-            return _start_mosquitto_once(tmp)
-        except PortTaken:
-            continue
-    return _start_mosquitto_once(tmp)
+    return retry_port(lambda: _start_mosquitto_once(tmp))
 
 
 def _start_mosquitto_once(tmp: Path) -> BrokerProc:

@@ -9,7 +9,16 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from broker_helpers import MOSQUITTO, BrokerProc, _stop, _wait_listening, broker_command, check_ferhal_log, free_port
+from broker_helpers import (
+    MOSQUITTO,
+    BrokerProc,
+    _stop,
+    _wait_listening,
+    broker_command,
+    check_ferhal_log,
+    free_port,
+    retry_port,
+)
 
 from ferhal.broker.auth import Acl, set_password
 from ferhal.broker.config import AclRule
@@ -57,7 +66,7 @@ def _ferhal_acl(tmp: Path) -> BrokerProc:
 def acl_broker(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[BrokerProc]:
     if request.param == "mosquitto" and not os.path.exists(MOSQUITTO):
         pytest.skip("mosquitto is not installed")
-    b = _ferhal_acl(tmp_path) if request.param == "ferhal" else _mosquitto_acl(tmp_path)
+    b = retry_port(lambda: _ferhal_acl(tmp_path) if request.param == "ferhal" else _mosquitto_acl(tmp_path))
     yield b
     _stop(b)
     check_ferhal_log(b)
@@ -131,40 +140,48 @@ def test_passwd_refuses_wildcard_user_names(tmp_path: Path, user: str) -> None:
 
 @pytest.mark.parametrize("anonymous_by", ["no users file", "allow_anonymous"])
 def test_non_loopback_host_with_anonymous_access_warns(tmp_path: Path, anonymous_by: str) -> None:
-    port = free_port()
     logf = tmp_path / "log"
     extra: list[str] = []
     if anonymous_by == "allow_anonymous":
         set_password(tmp_path / "users", "alice", "pw")
         (tmp_path / "b.toml").write_text('[auth]\nusers_file = "users"\nallow_anonymous = true\n')
         extra = ["--config", str(tmp_path / "b.toml")]
-    with open(logf, "wb") as fh:
-        proc = subprocess.Popen(broker_command() + ["--host", "0.0.0.0", "--port", str(port), *extra],
-                                stdout=fh, stderr=subprocess.STDOUT)
-    b = BrokerProc("ferhal", port, proc, logf)
-    try:
-        _wait_listening(b, port)
-    finally:
-        _stop(b)
+    def start() -> BrokerProc:
+        port = free_port()
+        with open(logf, "wb") as fh:
+            proc = subprocess.Popen(broker_command() + ["--host", "0.0.0.0", "--port", str(port), *extra],
+                                    stdout=fh, stderr=subprocess.STDOUT)
+        b = BrokerProc("ferhal", port, proc, logf)
+        try:
+            _wait_listening(b, port)
+        finally:
+            _stop(b)
+        return b
+
+    retry_port(start)
     text = logf.read_text()
     assert "WARNING" in text and "anonymous" in text and "users_file" in text
 
 
 @pytest.mark.parametrize("where", ["loopback", "users file"])
 def test_no_warning_without_network_anonymous_access(tmp_path: Path, where: str) -> None:
-    port = free_port()
     logf = tmp_path / "log"
     extra: list[str] = []
     if where == "users file":
         set_password(tmp_path / "users", "alice", "pw")
         (tmp_path / "b.toml").write_text('[auth]\nusers_file = "users"\n')
         extra = ["--host", "0.0.0.0", "--config", str(tmp_path / "b.toml")]
-    with open(logf, "wb") as fh:
-        proc = subprocess.Popen(broker_command() + ["--port", str(port), *extra], stdout=fh,
-                                stderr=subprocess.STDOUT)
-    b = BrokerProc("ferhal", port, proc, logf)
-    try:
-        _wait_listening(b, port)
-    finally:
-        _stop(b)
+    def start() -> BrokerProc:
+        port = free_port()
+        with open(logf, "wb") as fh:
+            proc = subprocess.Popen(broker_command() + ["--port", str(port), *extra], stdout=fh,
+                                    stderr=subprocess.STDOUT)
+        b = BrokerProc("ferhal", port, proc, logf)
+        try:
+            _wait_listening(b, port)
+        finally:
+            _stop(b)
+        return b
+
+    retry_port(start)
     assert "anonymous" not in logf.read_text()

@@ -20,6 +20,7 @@ from broker_helpers import (
     MOSQUITTO,
     BrokerProc,
     Paho,
+    PortTaken,
     Raw,
     _stop,
     _wait_listening,
@@ -43,6 +44,7 @@ class Restartable:
     config: str = ""
     proc: BrokerProc | None = None
     runs: int = 0
+    port_tries: int = 0
 
     def start(self) -> BrokerProc:
         self.runs += 1
@@ -66,7 +68,15 @@ class Restartable:
         with open(logf, "wb") as fh:
             p = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT)
         self.proc = BrokerProc(self.name, self.port, p, logf)
-        _wait_listening(self.proc, self.port)
+        try:
+            _wait_listening(self.proc, self.port)
+        except PortTaken:
+            # a restart must keep its port (the clients under test reconnect to it); a first start whose
+            # picked port was taken meanwhile picks another, at most twice
+            if self.runs > 1 or self.port_tries >= 2:
+                raise
+            self.port, self.runs, self.port_tries = free_port(), 0, self.port_tries + 1
+            return self.start()
         return self.proc
 
     def stop(self, sig: signal.Signals) -> None:

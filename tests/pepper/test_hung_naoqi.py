@@ -26,18 +26,26 @@ import json, sys, threading
 import qi
 qi.logging.setLevel(qi.logging.ERROR)
 mode, groups = sys.argv[1], json.loads(sys.argv[2])
+listen = sys.argv[3] if len(sys.argv) > 3 else "tcp://127.0.0.1:0"
 
 class ALLeds:
     def __init__(self):
         self.held = []  # promises of fades a hung robot never answers
         self.hung = mode == "hang"
         self.calls = 0
+        self.lists = 0
         self.lock = threading.Lock()
 
     @qi.bind(qi.Dynamic, [])
     def listGroups(self):
+        with self.lock:
+            self.lists += 1
         if mode == "slow-list":
             threading.Event().wait(5.0)  # longer than the driver's timeout
+        if mode == "late-list":  # answers after 1.5 s, without blocking the other methods meanwhile
+            p = qi.Promise()
+            threading.Timer(1.5, p.setValue, (groups,)).start()
+            return p.future()
         return groups
 
     @qi.bind(qi.Void, [qi.String, qi.Int32, qi.Float], methodName="fadeRGB")
@@ -65,10 +73,10 @@ class ALLeds:
     @qi.bind(qi.Dynamic, [])
     def counts(self):
         with self.lock:
-            return [self.calls, len(self.held), getattr(self, "last", -1)]
+            return [self.calls, len(self.held), getattr(self, "last", -1), self.lists]
 
 s = qi.Session()
-s.listenStandalone("tcp://127.0.0.1:0")
+s.listenStandalone(listen)
 svc = ALLeds()
 s.registerService("ALLeds", svc)
 print([e for e in s.endpoints() if e.startswith("tcp://")][0], flush=True)
@@ -91,18 +99,28 @@ def _wait(cond, what: str, timeout: float = DEADLINE) -> Any:
 @pytest.fixture
 def service() -> Iterator[Any]:
     procs: list[subprocess.Popen] = []
+    urls: list[str] = []
 
-    def start(mode: str = "answer", groups: Any = ("FaceLeds", "ChestLeds")) -> str:
-        p = subprocess.Popen([sys.executable, "-c", SERVICE, mode, json.dumps(groups)], stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE, text=True)
+    def start(mode: str = "answer", groups: Any = ("FaceLeds", "ChestLeds"), listen: str = "") -> str:
+        p = subprocess.Popen([sys.executable, "-c", SERVICE, mode, json.dumps(groups), *([listen] if listen else [])],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         procs.append(p)
         url = p.stdout.readline().strip()
+        urls.append(url)
         assert url.startswith("tcp://"), url
         return url
 
+    def stop(url: str) -> None:
+        """End the service process listening on ``url`` (the robot goes away)."""
+        p = next(p for p, u in zip(procs, urls, strict=True) if u == url and p.poll() is None)
+        p.stdin.close()
+        p.wait(timeout=10)
+
+    start.stop = stop  # type: ignore[attr-defined]
     yield start
     for p in procs:
-        p.stdin.close()
+        if not p.stdin.closed:
+            p.stdin.close()
         try:
             p.wait(timeout=10)
         except subprocess.TimeoutExpired:
@@ -147,7 +165,7 @@ def test_a_hung_service_bounds_the_calls_waiting_and_reports_a_fault(service):
         assert d.status[0] == FAULT and "not answering" in d.status[1]
         assert d.pending == MAX_PENDING
         assert d.stats["calls"] == MAX_PENDING and d.stats["calls_dropped"] == 40_000 - MAX_PENDING
-        calls, held, _ = _control(url, "counts")
+        calls, held, _, _ = _control(url, "counts")
         assert calls == MAX_PENDING and held == MAX_PENDING
         # the robot answers again: back online, and the colour it should show is sent again
         assert _control(url, "release") == MAX_PENDING
@@ -200,5 +218,29 @@ def test_refused_calls_are_counted_and_logged_and_sent_again(service, caplog):
         assert calls_before == 2
         d.show(Expression.HAPPY)
         _wait(lambda: _control(url, "counts")[0] > calls_before, "the refused colour sent again")
+    finally:
+        d.close()
+
+
+@pytest.mark.parametrize("close_while_connecting", [False, True])
+def test_a_reconnect_that_succeeds_after_close_sends_nothing(service, close_while_connecting):
+    url = service()
+    d = ferhal.open_driver("pepper", url=url, timeout=3.0, backoff=(0.05, 0.2))
+    try:
+        d.show(Expression.HAPPY)
+        _wait(lambda: _control(url, "counts")[0] == 2, "the two fades")
+        service.stop(url)  # the robot goes away
+        _wait(lambda: d.status[0] == FAULT, "the loss")
+        service("late-list", listen=url)  # back on the same address, slow to list its groups
+        _wait(lambda: _control(url, "counts")[3] >= 1, "the reconnect listing the groups")
+        if close_while_connecting:
+            d.close()  # while the reconnect waits for listGroups
+            assert d.status == (0, "closed")
+            time.sleep(2.0)  # listGroups has answered by now: the late link must not be used
+            assert _control(url, "counts")[0] == 0  # no colour restored after close
+        else:  # the positive control: the same reconnect, not closed, restores the colour
+            _wait(lambda: d.status[0] == ONLINE, "online again")
+            _wait(lambda: _control(url, "counts")[0] == 2, "the colour restored")
+            assert _control(url, "counts")[2] == d.desired
     finally:
         d.close()
