@@ -367,3 +367,35 @@ def test_parse_bounded_still_rejects() -> None:
 def test_is_real() -> None:
     assert is_real(1.0) and is_real(-0.0) and is_real(math.inf)
     assert not is_real(math.nan) and not is_real(1) and not is_real(True) and not is_real("1.0")
+
+
+# --------------------------------------------------------------------------- the skipper agrees with the reader
+
+FILLERS = [b"\x00" * 8, b"\x61" * 8, b"\xff" * 8, bytes(range(8)), b"\x18\x20" * 4, b"\xf8" * 8]
+
+
+def _verdict(fn, data: bytes) -> object:
+    try:
+        out = fn(data, 0, len(data), 0)
+    except ProtocolError as exc:
+        return str(exc)
+    return out if isinstance(out, int) else out[1]
+
+
+@pytest.mark.parametrize("first", range(256), ids=lambda b: f"{b:02x}")
+def test_skip_item_rejects_exactly_what_parse_item_rejects(first: int) -> None:
+    """Every initial byte, inside an array of 64 items (where the skipper reads runs of scalars with a regular
+    expression) and after each filler: the skipper ends at the same offset or fails with the same message."""
+    for filler in FILLERS:
+        data = head(4, 64) + (bytes((first,)) + filler) * 8 + b"\x00" * 64
+        assert _verdict(skip_item, data) == _verdict(parse_item, data), filler.hex()
+        inside = head(4, 64) + b"\x00" * 31 + (bytes((first,)) + filler) + b"\x00" * 40
+        assert _verdict(skip_item, inside) == _verdict(parse_item, inside), filler.hex()
+
+
+def test_long_form_heads_of_short_strings_inside_arrays() -> None:
+    # 58 02 / 78 02: a byte or text string of 2 with a one-byte length (legal, not shortest): 4 bytes, not 25
+    body = (bytes.fromhex("58 02 aa bb") + bytes.fromhex("78 02 61 62") + b"\x01" * 30) * 4
+    data = head(4, 4 * 32) + body + b"\x02"
+    assert skip_item(data, 0, len(data), 0) == len(data) - 1
+    assert parse_item(data, 0, len(data), 0)[0][:3] == [b"\xaa\xbb", "ab", 1]

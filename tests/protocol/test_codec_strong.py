@@ -261,3 +261,33 @@ def test_encode_refuses_what_is_not_a_message() -> None:
     with pytest.raises(ProtocolError) as err:
         encode(5)  # type: ignore[arg-type]
     assert str(err.value) == "cannot encode int: not a protocol v1 message"
+
+
+def test_a_nested_map_count_in_eight_bytes_is_bounded_too() -> None:
+    with pytest.raises(ProtocolError, match=r"^map at offset 15 has 33 pairs"):
+        decode(_nested(33, head=bytes.fromhex("bb 00 00 00 00 00 00 00 21")))
+    with pytest.raises(ProtocolError, match=r"^map at offset 15 has 33 pairs"):
+        decode(_nested(33, head=bytes.fromhex("ba 00 00 00 21")))
+
+
+def test_a_nested_map_of_33_pairs_that_fills_the_input_exactly_is_refused() -> None:
+    # 33 one-byte keys (0..23 and -1..-9) with one-byte values: 66 bytes, the last thing in the message
+    keys = list(range(24)) + list(range(0x20, 0x29))
+    inner = bytes.fromhex("b8 21") + b"".join(bytes((k, 0)) for k in keys)
+    data = bytes.fromhex("a6") + bytes.fromhex(STATUS_BODY) + bytes.fromhex("18 40") + inner
+    assert len(inner) == 2 + 66
+    with pytest.raises(ProtocolError, match=r"^map at offset 15 has 33 pairs: a map inside a message may hold"):
+        decode(data)
+    ok = bytes.fromhex("a6") + bytes.fromhex(STATUS_BODY) + bytes.fromhex("18 40 b8 20") + b"".join(
+        bytes((k, 0)) for k in keys[:32])
+    assert decode(ok).state == 1  # 32 pairs filling the input: accepted
+
+
+def test_decode_reads_a_view_of_wider_items_as_its_bytes() -> None:
+    import array
+
+    data = bytes.fromhex("a6 " + STATUS_BODY + " 18 40 00")  # 16 bytes (an unknown key 64 pads to an even length)
+    wide = array.array("H")
+    wide.frombytes(data)
+    assert decode(memoryview(wide)) == StatusMessage(seq=0, stamp=0, source="x", state=1)
+    assert decode(bytearray(data)) == decode(data)
