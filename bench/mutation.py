@@ -7,7 +7,7 @@ any mutant", after 225 s spent mutating every file under the source paths). This
 checkout (symlinks kept) once, writes each mutant into the copy, and runs the module's tests with
 the copy first on ``PYTHONPATH``: the in-place import of DECISIONS ("Tests, timing and CI").
 
-Run: ``python bench/mutation.py --budget SECONDS [--module M ...] [--json FILE]``. A mutant is
+Run: ``python bench/mutation.py --budget SECONDS [--module M ...] [--json FILE] [--survivors-of FILE]``. A mutant is
 *killed* when its tests fail (or time out), *survived* when they pass, *equivalent* when it is listed
 in bench/mutation_equivalent.toml with the reason no test can tell it apart.
 """
@@ -35,10 +35,11 @@ ROOT = Path(__file__).resolve().parent.parent
 MODULES: dict[str, tuple[str, list[str]]] = {
     "protocol.framing": ("protocol/framing.py", ["protocol/test_framing.py", "protocol/test_framing_bounds.py",
                                                  "protocol/test_vectors.py"]),
-    "protocol.codec": ("protocol/codec.py", ["protocol/test_vectors.py", "protocol/test_messages.py",
-                                             "protocol/test_shown.py", "protocol/test_codec_strong.py"]),
-    "protocol.cbor": ("protocol/cbor.py", ["protocol/test_vectors.py", "protocol/test_messages.py",
-                                           "protocol/test_shown.py", "protocol/test_cbor_strong.py"]),
+    # the literal-oracle tests first: with -x, most mutants then fail within a second
+    "protocol.codec": ("protocol/codec.py", ["protocol/test_codec_strong.py", "protocol/test_vectors.py",
+                                             "protocol/test_messages.py", "protocol/test_shown.py"]),
+    "protocol.cbor": ("protocol/cbor.py", ["protocol/test_cbor_strong.py", "protocol/test_vectors.py",
+                                           "protocol/test_messages.py", "protocol/test_shown.py"]),
     "icub.core": ("drivers/icub_face_serial/core.py", ["icub/test_core.py", "icub/test_core_strong.py"]),
     "icub.commands": ("drivers/icub_face_serial/commands.py", ["icub/test_core.py", "icub/test_core_strong.py"]),
     "pepper.core": ("drivers/pepper_leds/core.py", ["pepper/test_core.py", "pepper/test_core_strong.py"]),
@@ -182,8 +183,9 @@ def _import_name(rel: str) -> str:
     raise ValueError(rel)
 
 
-def run_module(name: str, copy_root: Path, deadline: float) -> dict:
-    """Run every mutant of module ``name`` until ``deadline`` (time.monotonic); return the tally."""
+def run_module(name: str, copy_root: Path, deadline: float, only: set[str] | None = None) -> dict:
+    """Run every mutant of module ``name`` (or only those whose keys are in ``only``) until ``deadline``
+    (time.monotonic); return the tally."""
     rel, tests = MODULES[name]
     tests = [t for t in tests if (copy_root / "tests" / t).exists()]
     target = copy_root / rel
@@ -203,6 +205,8 @@ def run_module(name: str, copy_root: Path, deadline: float) -> dict:
     tally: dict = {"module": name, "tests": tests, "baseline_s": round(base_time, 1), "killed": 0, "survived": [],
                    "equivalent": [], "not_run": 0, "total": 0}
     all_mutants = list(mutants(original))
+    if only is not None:
+        all_mutants = [m for m in all_mutants if m.key in only]
     tally["total"] = len(all_mutants)
     try:
         for m in all_mutants:
@@ -229,8 +233,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--module", action="append", choices=sorted(MODULES),
                     help="a module to mutate (repeatable; default: all, the budget shared in order)")
     ap.add_argument("--json", help="also write the tallies to this file (default: none)")
+    ap.add_argument("--survivors-of", metavar="JSON",
+                    help="run only the mutants that survived in this earlier --json file (default: every mutant)")
     args = ap.parse_args(argv)
     chosen = args.module or list(MODULES)
+    only: dict[str, set[str]] = {}
+    if args.survivors_of:
+        earlier = json.loads(Path(args.survivors_of).read_text(encoding="utf-8"))
+        only = {t["module"]: set(t["survived"]) for t in earlier}
+        chosen = [m for m in chosen if m in only]
     start = time.monotonic()
     results = []
     with tempfile.TemporaryDirectory(prefix="ferhal-mutation-") as tmp:
@@ -238,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         _copy_tree(copy_root)
         for i, name in enumerate(chosen):
             share = (args.budget - (time.monotonic() - start)) / (len(chosen) - i)
-            t = run_module(name, copy_root, time.monotonic() + max(share, 0.0))
+            t = run_module(name, copy_root, time.monotonic() + max(share, 0.0), only.get(name) if only else None)
             results.append(t)
             tested = t["killed"] + len(t["survived"])
             score = 100.0 * t["killed"] / tested if tested else 0.0
