@@ -115,6 +115,15 @@ REJECTED = [
     ("a4 00 03 01 00 02 00 03 61 78", "missing required key 30 (state) in a status message"),
     ("a7 00 02 01 00 02 00 03 61 78 14 01 15 01 16 04", "missing required key 23 (data) in a frame message"),
     ("a7 00 02 01 00 02 00 03 61 78 15 01 16 04 17 41 00", "missing required key 20 (width) in a frame message"),
+    ("a7 00 02 01 00 02 00 03 61 78 14 01 16 04 17 41 00", "missing required key 21 (height) in a frame message"),
+    ("a7 00 02 01 00 02 00 03 61 78 14 01 15 01 17 41 00", "missing required key 22 (encoding) in a frame message"),
+    # a pair that eats the rest of the input: the next key or value is missing, not an IndexError
+    ("a2 00 19 00 03", "truncated message: expected a data item at offset 5"),
+    ("a1 19 00 05", "truncated message: expected a data item at offset 4"),
+    # containers inside a key or a field's array are one level deeper than the message map allows
+    ("a1 81 81 00 00", "array at offset 2 nests deeper than the schema allows (2)"),
+    ("a6 00 01 01 00 02 00 03 61 78 0a 01 0c 88 81 00 00 00 00 00 00 00 00",
+     "array at offset 14 nests deeper than the schema allows (2)"),
     # key types
     ("a1 20 00", "map key -1: keys must be unsigned integers"),
     ("a1 61 61 00", "map key 'a': keys must be unsigned integers"),
@@ -291,3 +300,34 @@ def test_decode_reads_a_view_of_wider_items_as_its_bytes() -> None:
     wide.frombytes(data)
     assert decode(memoryview(wide)) == StatusMessage(seq=0, stamp=0, source="x", state=1)
     assert decode(bytearray(data)) == decode(data)
+
+
+def test_a_message_map_of_23_pairs_and_a_nested_map_of_23() -> None:
+    # 23 pairs: the largest count in the head byte itself (b7), no argument byte
+    keys = "".join(f" 18 {k:02x} 00" for k in range(40, 58))  # 18 unknown keys
+    assert decode(bytes.fromhex("b7 " + STATUS_BODY + keys)).state == 1
+    assert decode(_nested(23)).state == 1  # b7 inside a message
+    assert decode(_nested(24)).state == 1  # b8 18: the first count with an argument byte
+
+
+def test_a_non_shortest_key_is_still_its_number() -> None:
+    # key 0 written as 18 00 and key 3 as 19 00 03 (legal CBOR, not deterministic): still kind and source
+    data = bytes.fromhex("a5 18 00 03 01 00 02 00 19 00 03 61 78 18 1e 01")
+    assert decode(data) == StatusMessage(seq=0, stamp=0, source="x", state=1)
+
+
+def test_a_nested_map_claiming_more_than_the_input_after_a_long_prefix() -> None:
+    # 33 pairs claimed with 40 bytes left, after 60 bytes of message: "truncated", not "too many pairs"
+    prefix = bytes.fromhex("a7") + bytes.fromhex(STATUS_BODY) + bytes.fromhex("18 40 58 2c") + b"\x00" * 44
+    data = prefix + bytes.fromhex("18 41 b8 21") + b"\x00" * 40
+    with pytest.raises(ProtocolError) as err:
+        decode(data)
+    assert str(err.value) == f"map at offset {len(prefix) + 2} claims 33 pairs, more than the input holds"
+
+
+def test_a_value_shown_at_61_characters_is_cut() -> None:
+    # a stamp given as a text of 59 characters: its repr is 61 long, over the 60 shown whole
+    data = bytes.fromhex("a5 00 03 01 00 02 78 3b" + " 61" * 59 + " 03 61 78 18 1e 01")
+    with pytest.raises(ProtocolError) as err:
+        decode(data)
+    assert str(err.value) == f"key 2 (stamp) = {repr('a' * 59)[:57]}...: must be an unsigned integer"
