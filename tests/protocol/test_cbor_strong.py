@@ -399,3 +399,25 @@ def test_long_form_heads_of_short_strings_inside_arrays() -> None:
     data = head(4, 4 * 32) + body + b"\x02"
     assert skip_item(data, 0, len(data), 0) == len(data) - 1
     assert parse_item(data, 0, len(data), 0)[0][:3] == [b"\xaa\xbb", "ab", 1]
+
+
+@pytest.mark.parametrize("unit", ["78 03 61 61 61", "58 03 aa bb cc"], ids=["text", "bytes"])
+def test_a_run_of_long_form_strings_is_counted_item_by_item(unit: str) -> None:
+    # 78 03 / 58 03: a 3-byte string with a one-byte length: 5 bytes an item, so 5 such items are 25 bytes,
+    # exactly what a wrong "head + 24 bytes" rule would take for one; the array is followed by more of them
+    item = bytes.fromhex(unit)
+    data = head(4, 64) + item * 64 * 5
+    assert skip_item(data, 0, len(data), 0) == 2 + 64 * 5  # the head 98 40, then 64 items
+    assert parse_item(data, 0, len(data), 0)[1] == 2 + 64 * 5
+
+
+def test_parse_bounded_reads_every_count_width() -> None:
+    twenty_three = bytes.fromhex("97") + b"\x00" * 23  # the largest count in the head byte
+    assert parse_bounded(twenty_three, 0, 24, 1, 64) == ([0] * 23, 24)
+    s, pos = parse_bounded(twenty_three, 0, 24, 1, 22)
+    assert isinstance(s, Skipped) and s.count == 23 and pos == 24
+    for count_head in ("9a 00 00 00 41", "9b 00 00 00 00 00 00 00 41"):  # 65 items, 4- and 8-byte counts
+        data = bytes.fromhex(count_head) + b"\x00" * 65
+        s, pos = parse_bounded(data, 0, len(data), 1, 64)
+        assert isinstance(s, Skipped) and s.count == 65 and pos == len(data), count_head
+        assert parse_bounded(data, 0, len(data), 1, 65) == ([0] * 65, len(data))
