@@ -421,3 +421,15 @@ def test_parse_bounded_reads_every_count_width() -> None:
         s, pos = parse_bounded(data, 0, len(data), 1, 64)
         assert isinstance(s, Skipped) and s.count == 65 and pos == len(data), count_head
         assert parse_bounded(data, 0, len(data), 1, 65) == ([0] * 65, len(data))
+
+
+def test_the_largest_uint_is_2_to_the_64_minus_1() -> None:
+    from ferhal.protocol import StatusMessage, decode, encode
+    from ferhal.protocol.cbor import UINT64_MAX
+
+    assert UINT64_MAX == 18446744073709551615  # RFC 8949 §3.1: major type 0 holds 0..2^64-1
+    top = StatusMessage(seq=0, stamp=18446744073709551615, source="x", state=1)
+    data = encode(top)
+    assert bytes.fromhex("02 1b ff ff ff ff ff ff ff ff") in data and decode(data) == top
+    with pytest.raises(ProtocolError):
+        StatusMessage(seq=0, stamp=18446744073709551616, source="x", state=1)
