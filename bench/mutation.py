@@ -7,7 +7,7 @@ any mutant", after 225 s spent mutating every file under the source paths). This
 checkout (symlinks kept) once, writes each mutant into the copy, and runs the module's tests with
 the copy first on ``PYTHONPATH``: the in-place import of DECISIONS ("Tests, timing and CI").
 
-Run: ``python bench/mutation.py --budget SECONDS [--module M ...] [--json FILE]``. A mutant is
+Run: ``python bench/mutation.py --budget SECONDS [--module M ...] [--json FILE] [--survivors-of FILE]``. A mutant is
 *killed* when its tests fail (or time out), *survived* when they pass, *equivalent* when it is listed
 in bench/mutation_equivalent.toml with the reason no test can tell it apart.
 """
@@ -35,8 +35,11 @@ ROOT = Path(__file__).resolve().parent.parent
 MODULES: dict[str, tuple[str, list[str]]] = {
     "protocol.framing": ("protocol/framing.py", ["protocol/test_framing.py", "protocol/test_framing_bounds.py",
                                                  "protocol/test_vectors.py"]),
-    "protocol.codec": ("protocol/codec.py", ["protocol/test_vectors.py", "protocol/test_messages.py",
-                                             "protocol/test_framing.py"]),
+    # the literal-oracle tests first: with -x, most mutants then fail within a second
+    "protocol.codec": ("protocol/codec.py", ["protocol/test_codec_strong.py", "protocol/test_vectors.py",
+                                             "protocol/test_messages.py", "protocol/test_shown.py"]),
+    "protocol.cbor": ("protocol/cbor.py", ["protocol/test_cbor_strong.py", "protocol/test_vectors.py",
+                                           "protocol/test_messages.py", "protocol/test_shown.py"]),
     "icub.core": ("drivers/icub_face_serial/core.py", ["icub/test_core.py", "icub/test_core_strong.py"]),
     "icub.commands": ("drivers/icub_face_serial/commands.py", ["icub/test_core.py", "icub/test_core_strong.py"]),
     "pepper.core": ("drivers/pepper_leds/core.py", ["pepper/test_core.py", "pepper/test_core_strong.py"]),
@@ -239,8 +242,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", action="append", metavar="'LINE: WHAT'",
                     help="run only this mutant (its label as printed, repeatable; default: every mutant)")
     ap.add_argument("--progress", action="store_true", help="print each mutant's verdict to stderr as it is known")
+    ap.add_argument("--survivors-of", metavar="JSON",
+                    help="run only the mutants that survived in this earlier --json file (default: every mutant)")
     args = ap.parse_args(argv)
     chosen = args.module or list(MODULES)
+    if args.survivors_of and args.only:
+        ap.error("--only and --survivors-of choose the mutants two ways: give one")
+    only: dict[str, set[str]] = {}
+    if args.survivors_of:
+        earlier = json.loads(Path(args.survivors_of).read_text(encoding="utf-8"))
+        only = {t["module"]: set(t["survived"]) for t in earlier}
+        chosen = [m for m in chosen if m in only]
     start = time.monotonic()
     results = []
     with tempfile.TemporaryDirectory(prefix="ferhal-mutation-") as tmp:
@@ -248,8 +260,8 @@ def main(argv: list[str] | None = None) -> int:
         _copy_tree(copy_root)
         for i, name in enumerate(chosen):
             share = (args.budget - (time.monotonic() - start)) / (len(chosen) - i)
-            t = run_module(name, copy_root, time.monotonic() + max(share, 0.0), args.progress,
-                           set(args.only) if args.only else None)
+            selected = only.get(name) if only else set(args.only) if args.only else None
+            t = run_module(name, copy_root, time.monotonic() + max(share, 0.0), args.progress, selected)
             results.append(t)
             tested = t["killed"] + len(t["survived"])
             score = 100.0 * t["killed"] / tested if tested else 0.0
