@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 
 import pytest
+
+from ferhal import Expression
 from ferhal.protocol import (
     Deframer,
     ExpressionMessage,
@@ -18,8 +20,6 @@ from ferhal.protocol import (
     frame_bytes,
     unframe,
 )
-
-from ferhal import Expression
 
 
 def test_crc_check_value() -> None:

@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
+
+import ferhal
+from ferhal import Expression, FerhalError
 from ferhal.protocol import (
     Encoding,
     ExpressionMessage,
@@ -17,9 +20,6 @@ from ferhal.protocol import (
     next_seq,
     now_us,
 )
-
-import ferhal
-from ferhal import Expression, FerhalError
 
 
 def test_expression_enum() -> None:

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import cbor2
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from ferhal import Expression
 from ferhal.protocol import (
     Deframer,
     Encoding,
@@ -15,10 +19,6 @@ from ferhal.protocol import (
     encode,
     frame,
 )
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
-from ferhal import Expression
 
 FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -8,6 +8,7 @@ from importlib.resources import files
 import cbor2
 import pycddl
 import pytest
+
 from ferhal.protocol import Deframer, ProtocolError, decode, encode, frame
 from ferhal.protocol.testvectors import from_plain, load
 
@@ -21,9 +22,8 @@ SCHEMAS = {kind: pycddl.Schema(f"root = {kind}\n" + CDDL) for kind in ("expressi
 
 def test_spec_example_bytes() -> None:
     """docs/PROTOCOL.md's example encodes to exactly the bytes shown, unframed and framed."""
-    from ferhal.protocol import ExpressionMessage
-
     from ferhal import Expression
+    from ferhal.protocol import ExpressionMessage
 
     m = ExpressionMessage(seq=7, stamp=1700000000000000, source="esr9", category=Expression.HAPPY, confidence=0.875)
     assert encode(m).hex(" ") == "a6 00 01 01 07 02 1b 00 06 0a 24 18 1e 40 00 03 64 65 73 72 39 0a 01 0b f9 3b 00"
