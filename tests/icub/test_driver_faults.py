@@ -73,15 +73,6 @@ class ScriptedPort:
             raise OSError("close failed")
 
 
-def _until(predicate, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
-
-
 def _driver(ports: list[ScriptedPort], opened: list[ScriptedPort] | None = None, **kw) -> IcubFaceDriver:
     """A driver whose opener hands out ``ports`` in turn (then refuses, as a missing device does)."""
     opened = opened if opened is not None else []
@@ -99,12 +90,12 @@ def _driver(ports: list[ScriptedPort], opened: list[ScriptedPort] | None = None,
     return IcubFaceDriver("scripted://face", opener=opener, **kw)
 
 
-def test_a_short_write_is_a_lost_port_and_the_next_port_gets_the_whole_face() -> None:
+def test_a_short_write_is_a_lost_port_and_the_next_port_gets_the_whole_face(wait_until) -> None:
     bad, good = ScriptedPort(short=True), ScriptedPort()
     drv = _driver([bad, good])
     try:
         drv.show("happy")
-        assert _until(lambda: good.commands == HAPPY)  # restored on the next port
+        assert wait_until(lambda: good.commands == HAPPY)  # restored on the next port
         assert bad.commands == ["L02"]  # the first command came out short: nothing more was sent there
         assert bad.closed
         assert drv.stats["losses"] == 1 and drv.stats["reconnects"] == 1
@@ -113,11 +104,11 @@ def test_a_short_write_is_a_lost_port_and_the_next_port_gets_the_whole_face() ->
         drv.close()
 
 
-def test_a_short_write_with_no_port_to_come_back_gives_up() -> None:
+def test_a_short_write_with_no_port_to_come_back_gives_up(wait_until) -> None:
     drv = _driver([ScriptedPort(short=True)], backoff=Backoff(initial=0.02, maximum=0.1, attempts=1))
     try:
         drv.show("sad")
-        assert _until(lambda: "gave up" in drv.status[1])
+        assert wait_until(lambda: "gave up" in drv.status[1])
         assert drv.status == (FAULT, "serial port scripted://face lost; gave up after 1 reconnect attempts")
     finally:
         drv.close()
@@ -166,11 +157,11 @@ def test_commands_for_is_the_whole_face_without_io() -> None:
         drv.close()
 
 
-def test_bytes_the_board_sends_are_counted_not_a_loss() -> None:
+def test_bytes_the_board_sends_are_counted_not_a_loss(wait_until) -> None:
     port = ScriptedPort(rx=b"\x00\x01\x02")
     drv = _driver([port])
     try:
-        assert _until(lambda: drv.stats["rx_bytes"] == 3)
+        assert wait_until(lambda: drv.stats["rx_bytes"] == 3)
         assert drv.stats["losses"] == 0 and drv.status[0] == ONLINE
     finally:
         drv.close()
@@ -184,34 +175,34 @@ def test_a_port_that_fails_to_close_or_cancel_still_closes_the_driver() -> None:
     assert port.closed and drv.status == (OFFLINE, "serial port scripted://face closed")
 
 
-def test_refresh_without_watching_rewrites_the_face_and_waits_when_nothing_is_wanted() -> None:
+def test_refresh_without_watching_rewrites_the_face_and_waits_when_nothing_is_wanted(wait_until) -> None:
     port = ScriptedPort()
     drv = _driver([port], refresh=0.1, watch=False)
     try:
         time.sleep(0.5)  # nothing shown yet: a refresh has nothing to write
         assert port.commands == [] and drv.stats["refreshes"] == 0
         drv.show("sad")
-        assert _until(lambda: drv.stats["refreshes"] >= 2)
+        assert wait_until(lambda: drv.stats["refreshes"] >= 2)
         got = port.commands
         assert got[:6] == SAD + SAD  # a refresh is the whole face again, in wire order
     finally:
         drv.close()
 
 
-def test_a_failed_restore_is_another_loss_then_the_next_port_is_restored() -> None:
+def test_a_failed_restore_is_another_loss_then_the_next_port_is_restored(wait_until) -> None:
     first, broken, last = ScriptedPort(), ScriptedPort(broken=True), ScriptedPort()
     drv = _driver([first, broken, last])
     try:
         drv.show("happy")
         assert first.commands == HAPPY
         first.close()  # the device goes away: the watcher's read fails
-        assert _until(lambda: last.commands == HAPPY)
+        assert wait_until(lambda: last.commands == HAPPY)
         assert broken.commands == [] and drv.stats["losses"] == 2 and drv.stats["reconnects"] == 2
     finally:
         drv.close()
 
 
-def test_close_during_a_reconnect_releases_the_port_that_just_opened() -> None:
+def test_close_during_a_reconnect_releases_the_port_that_just_opened(wait_until) -> None:
     calls, release, opened = [], threading.Event(), []
 
     def opener(url: str, line: LineSettings) -> ScriptedPort:
@@ -225,10 +216,10 @@ def test_close_during_a_reconnect_releases_the_port_that_just_opened() -> None:
     drv = IcubFaceDriver("scripted://face", opener=opener, line=LineSettings(gap=0, poll=0.05),
                          backoff=Backoff(initial=0.02, maximum=0.1))
     drv.show("sad")  # short write: the worker drops the port and reopens (the opener blocks)
-    assert _until(lambda: len(calls) == 2)
+    assert wait_until(lambda: len(calls) == 2)
     closer = threading.Thread(target=drv.close)
     closer.start()
-    assert _until(lambda: drv._closed)  # close() has begun (it waits for the worker) before the port opens
+    assert wait_until(lambda: drv._closed)  # close() has begun (it waits for the worker) before the port opens
     release.set()
     closer.join(10)
     assert not closer.is_alive()
