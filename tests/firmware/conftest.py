@@ -166,8 +166,21 @@ class Uart:
         self.seq = 0
         self.category: int | None = None
 
+    #: 115200 baud, 8N1: 10 bits a byte. The pty (QEMU's serial backend) takes bytes at memory speed, far
+    #: faster than the real line; an unpaced 9 KB write overflowed the emulated board's receive buffer and lost
+    #: the frame sent after it (flaky on a quiet machine), which a real 115200-baud line cannot do.
+    LINE_BYTES_PER_S = 115200 // 10
+    PIECE = 256
+
     def write(self, data: bytes) -> None:
-        self.port.write(data)
+        """Send ``data`` at the line's rate (statuses are read meanwhile, so the board's replies never back up)."""
+        started = time.monotonic()
+        for i in range(0, len(data), self.PIECE):
+            self.port.write(data[i:i + self.PIECE])
+            due = started + (i + self.PIECE) / self.LINE_BYTES_PER_S
+            wait = due - time.monotonic()
+            if wait > 0:
+                self.poll(wait)
 
     def poll(self, seconds: float = 0.05) -> None:
         """Read what has arrived within ``seconds``."""
